@@ -1,0 +1,368 @@
+"""The bake: the only module that knows the order of the stages.
+
+    Scene --layout--> lightmap sizes
+          --raster.rasterize (bands of rows)--> Texels, split into tiles at texel boundaries
+          --visibility.inside--> valid samples (buried samples excluded, as Bakery/Lightmass do)
+          --contribution kernel--> (L, k) unshadowed lux per unit multiplier
+          --cull zero pairs--> (back-facing, zero candela, invalid sample; dark lights never packed)
+          --shadow_rays kernel + Embree occlusion--> occluded pairs zeroed
+          --accumulate kernel--> per-texel mean RGB lux, coverage from sample weights
+          --dilate--> gutter texels within the padding
+    write_outputs: EXR per instance, PNG previews, baked glTF, report.json (all atomic)
+
+Every light is summed exactly for every sample: there is no randomness anywhere, so lightmaps are
+noise-free at any light count and two bakes are bit-identical. Each texel's value depends only on
+its own samples, so results do not depend on the tile size.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .errors import BakeError
+from .settings import BakeSettings
+
+#: Upper bound on (light, sample) pairs held at once: the (L, k) contribution matrix is 4 bytes a
+#: pair, so 2^24 pairs keep it at 64 MiB whatever the light count.
+PAIR_BUDGET = 1 << 24
+#: Shadow rays built and traced per batch: 28 bytes a ray, so 2^20 rays are 28 MiB.
+RAY_BATCH = 1 << 20
+
+
+@dataclass
+class InstanceResult:
+    """One instance's lightmap.
+
+    irradiance : (H, W, 3) float32, lux per colour channel, dilated into the padding
+    coverage : (H, W) float32 in [0, 1], the covered fraction of each texel (not dilated)
+    stats : texels_covered, lux_min / lux_mean / lux_max (of luminance-free per-channel mean over
+            covered texels), samples, invalid_samples, overlap_samples
+    """
+
+    name: str
+    node: int
+    width: int
+    height: int
+    irradiance: np.ndarray
+    coverage: np.ndarray
+    stats: dict
+
+
+@dataclass
+class BakeResult:
+    scene: object
+    settings: BakeSettings
+    instances: list
+    report: dict = field(default_factory=dict)
+
+    def instance(self, name: str) -> InstanceResult:
+        for r in self.instances:
+            if r.name == name:
+                return r
+        raise KeyError(name)
+
+
+class _Stages:
+    """Wall time per stage, seconds."""
+
+    def __init__(self):
+        self.seconds: dict[str, float] = {}
+
+    @contextmanager
+    def __call__(self, name: str):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
+
+
+def lightmap_size(instance, settings: BakeSettings) -> tuple[int, int]:
+    """(width, height) texels. Fixed ``resolution``, else from the texel density: the instance's
+    world area over its UV area gives metres per UV unit; N = ceil(sqrt(ratio) * density) rounded up
+    to a multiple of 4 and clamped to [min_size, max_size]."""
+    if settings.resolution is not None:
+        return settings.resolution, settings.resolution
+    p = instance.positions.astype(np.float64)[instance.triangles]
+    uv = instance.uvs.astype(np.float64)[instance.triangles]
+    world = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum()
+    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    uv_area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
+    if not (uv_area > 0):
+        raise BakeError(None, f"instance {instance.name!r}", "its lightmap UVs have zero area")
+    n = math.ceil(math.sqrt(world / uv_area) * settings.texel_density)
+    n = -(-n // 4) * 4
+    n = int(min(max(n, settings.min_size), settings.max_size))
+    return n, n
+
+
+def _tiles(pixel: np.ndarray, limit: int):
+    """Split samples sorted by pixel into [a, b) runs of <= limit samples at texel boundaries
+    (a texel larger than the limit is kept whole)."""
+    k = pixel.shape[0]
+    if k == 0:
+        return
+    starts = np.flatnonzero(np.r_[True, pixel[1:] != pixel[:-1]])
+    a = 0
+    while a < k:
+        b = a + limit
+        if b >= k:
+            yield a, k
+            return
+        # last texel start <= b, so the tile ends on a boundary
+        j = np.searchsorted(starts, b, side="right") - 1
+        cut = int(starts[j])
+        if cut <= a:  # one texel holds more than `limit` samples
+            nxt = np.searchsorted(starts, a, side="right")
+            cut = int(starts[nxt]) if nxt < starts.shape[0] else k
+        yield a, cut
+        a = cut
+
+
+def _luminance_free_stats(img: np.ndarray, cov: np.ndarray) -> dict:
+    covered = cov > 0
+    if not covered.any():
+        return {"texels_covered": 0, "lux_min": 0.0, "lux_mean": 0.0, "lux_max": 0.0}
+    # per-texel illuminance as the mean of the RGB channels (white lights: all equal)
+    lux = img[covered].mean(axis=1)
+    return {
+        "texels_covered": int(covered.sum()),
+        "lux_min": float(lux.min()),
+        "lux_mean": float(lux.mean()),
+        "lux_max": float(lux.max()),
+    }
+
+
+def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None = None) -> BakeResult:
+    """Bake direct irradiance lightmaps.
+
+    scene : a :class:`ies_bake.scene.Scene`, or a path to a .gltf/.glb (loaded with the settings'
+            uv_set / generate_uvs / allow_external).
+    settings : :class:`BakeSettings` (defaults if None).
+    progress : show a tqdm bar on stderr; None = only when stderr is a terminal.
+
+    Returns a :class:`BakeResult`; nothing is written (see :func:`write_outputs`).
+    """
+    from .dilate import dilate
+    from .irradiance import make_backend, pack_lights
+    from .raster import rasterize
+    from .scene import Scene, load_scene
+
+    settings = settings or BakeSettings()
+    stages = _Stages()
+    t_start = time.perf_counter()
+    if not isinstance(scene, Scene):
+        with stages("load"):
+            scene = load_scene(scene, uv_set=settings.uv_set, generate_uvs=settings.generate_uvs,
+                               allow_external=settings.allow_external)
+
+    with stages("profiles"):
+        grid_cache: dict[int, object] = {}
+
+        def grid_for(light):
+            key = id(light.profile)
+            if key not in grid_cache:
+                grid_cache[key] = light.profile.to_grid(settings.profile_resolution)
+            return grid_cache[key]
+
+        pack = pack_lights(scene.lights, grid_for)
+    with stages("kernel_build"):
+        backend = make_backend(pack, settings.device)
+
+    vis = None
+    eps = settings.shadow_bias
+    if settings.shadows or settings.inside_rays > 0:
+        from .visibility import EmbreeVisibility, scene_epsilon
+
+        with stages("bvh_build"):
+            vis = EmbreeVisibility(scene, threads=settings.threads)
+        if eps is None:
+            eps = scene_epsilon(scene)
+    eps = float(eps if eps is not None else 1e-5)
+
+    L = pack.count
+    S = settings.samples
+    tile_limit = max(S * S, min(settings.tile_size, PAIR_BUDGET // max(L, 1)))
+    sizes = [lightmap_size(inst, settings) for inst in scene.instances]
+    totals = {"pairs": 0, "pairs_culled": 0, "rays": 0, "inside_rays": 0, "samples": 0,
+              "invalid_samples": 0, "tiles": 0}
+
+    bar = None
+    try:
+        from tqdm import tqdm
+
+        bar = tqdm(total=sum(w * h for w, h in sizes), unit="texel", unit_scale=True,
+                   desc="baking", disable=(None if progress is None else not progress), leave=False)
+    except ImportError:  # progress is a nicety; the bake does not depend on it
+        bar = None
+
+    results = []
+    for inst, (W, H) in zip(scene.instances, sizes):
+        img = np.zeros((H * W, 3), np.float32)
+        cov = np.zeros(H * W, np.float32)
+        n_samples = n_invalid = n_overlap = 0
+        band = max(1, settings.tile_size // max(1, W * S * S))
+        for r0 in range(0, H, band):
+            r1 = min(H, r0 + band)
+            with stages("rasterise"):
+                tex = rasterize(inst, W, H, S, rows=(r0, r1))
+            n_overlap += int(tex.overlap_samples)
+            for a, b in _tiles(tex.pixel, tile_limit):
+                totals["tiles"] += 1
+                pos, nrm, geo = tex.positions[a:b], tex.normals[a:b], tex.geo_normals[a:b]
+                pixel, weight = tex.pixel[a:b], tex.weight[a:b]
+                k = b - a
+                n_samples += k
+                if settings.inside_rays > 0 and vis is not None:
+                    with stages("inside"):
+                        origins = pos + eps * geo
+                        valid = ~vis.inside(origins.astype(np.float32), geo, settings.inside_rays)
+                    totals["inside_rays"] += k * settings.inside_rays
+                else:
+                    valid = np.ones(k, bool)
+                n_invalid += int(k - valid.sum())
+                with stages("contribution"):
+                    backend.load_samples(pos, nrm, geo)
+                    contrib = backend.contribution()
+                with stages("cull"):
+                    if not valid.all():
+                        contrib[:, ~valid] = 0.0
+                    pairs = np.flatnonzero(contrib.ravel() > 0).astype(np.int32)
+                totals["pairs"] += L * k
+                totals["pairs_culled"] += L * k - pairs.shape[0]
+                if settings.shadows and pairs.shape[0]:
+                    flat = contrib.reshape(-1)
+                    for c0 in range(0, pairs.shape[0], RAY_BATCH):
+                        batch = pairs[c0:c0 + RAY_BATCH]
+                        with stages("shadow_rays"):
+                            org, dirs, tfar = backend.shadow_rays(batch, eps)
+                        with stages("trace"):
+                            occ = vis.occluded(org, dirs, tfar)
+                        flat[batch[occ]] = 0.0
+                        totals["rays"] += batch.shape[0]
+                with stages("accumulate"):
+                    starts = np.flatnonzero(np.r_[True, pixel[1:] != pixel[:-1]])
+                    start = np.r_[starts, k].astype(np.int32)
+                    e = backend.accumulate(start, valid, contrib)
+                    texel = pixel[starts]
+                    img[texel] = e[:, :3]
+                    cov[texel] = np.add.reduceat(np.where(valid, weight, 0.0).astype(np.float32), starts)
+            if bar is not None:
+                bar.update((r1 - r0) * W)
+        np.clip(cov, 0.0, 1.0, out=cov)
+        img = img.reshape(H, W, 3)
+        cov = cov.reshape(H, W)
+        with stages("dilate"):
+            out = dilate(img, cov, settings.padding)
+        stats = _luminance_free_stats(img, cov)
+        stats.update(samples=n_samples, invalid_samples=n_invalid, overlap_samples=n_overlap)
+        totals["samples"] += n_samples
+        totals["invalid_samples"] += n_invalid
+        results.append(InstanceResult(inst.name, inst.node, W, H, out, cov, stats))
+    if bar is not None:
+        bar.close()
+
+    kernel_times = {}
+    runner = getattr(backend, "runner", None)
+    if runner is not None:
+        kernel_times = {"build": runner.times.build_seconds, **runner.times.kernel_seconds}
+
+    packed = set(int(i) for i in pack.source_index)
+    lights = []
+    for i, l in enumerate(scene.lights):
+        lights.append({
+            "name": l.name, "node": int(l.node), "multiplier": float(l.multiplier),
+            "color": [float(c) for c in l.color], "position": [float(x) for x in l.position],
+            "profile_flux_lm": float(l.profile.total_flux()),
+            "emitted_flux_lm": float(l.profile.total_flux() * l.multiplier * float(np.mean(l.color))),
+            "culled": i not in packed,
+        })
+    report = {
+        "tool": "ies_bake", "version": __version__,
+        "scene": scene.path,
+        "instances": [{"name": r.name, "node": int(r.node), "exr": f"{r.name}.exr", "width": r.width,
+                       "height": r.height, **r.stats} for r in results],
+        "lights": lights,
+        "lights_culled": len(scene.lights) - L,
+        "pairs": totals["pairs"], "pairs_culled": totals["pairs_culled"],
+        "rays": totals["rays"], "inside_rays": totals["inside_rays"],
+        "samples": totals["samples"], "invalid_samples": totals["invalid_samples"],
+        "tiles": totals["tiles"], "shadow_bias_m": eps,
+        "device": backend.description,
+        "kernel_seconds": kernel_times,
+        "seconds": {**stages.seconds, "total": time.perf_counter() - t_start},
+        "settings": settings.to_dict(),
+        "warnings": list(getattr(scene, "warnings", [])),
+    }
+    overlaps = [r.name for r in results if r.stats["overlap_samples"]]
+    if overlaps:
+        report["warnings"].append("overlapping lightmap UVs in: " + ", ".join(overlaps))
+    return BakeResult(scene, settings, results, report)
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None) -> dict:
+    """Write ``OUT/<instance>.exr`` (R, G, B lux, A coverage), previews, ``OUT/<scene>.baked.gltf``
+    and ``OUT/report.json``; every file goes to a temporary name first and is renamed into place.
+    Returns the report with an ``outputs`` section listing the paths written."""
+    from .exr import write_exr
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    settings = result.settings
+    report = dict(result.report)
+    written = {"exr": [], "previews": [], "gltf": None, "report": None}
+    lights_json = json.dumps(report["lights"])
+    settings_json = json.dumps(settings.to_dict())
+    for r in result.instances:
+        path = out / f"{r.name}.exr"
+        write_exr(path, r.irradiance, r.coverage, half=settings.half, attributes={
+            "ies_bake:units": "lux (lm/m^2) per channel; A = texel coverage",
+            "ies_bake:version": __version__,
+            "ies_bake:instance": r.name,
+            "ies_bake:node": int(r.node),
+            "ies_bake:settings": settings_json,
+            "ies_bake:lights": lights_json,
+        })
+        written["exr"].append(str(path))
+    if settings.previews:
+        from .preview import write_previews
+
+        for r in result.instances:
+            written["previews"] += [str(p) for p in write_previews(out, r.name, r.irradiance, r.coverage)]
+    scene = result.scene
+    asset = getattr(scene, "asset", None)
+    if asset is not None:
+        from .gltf import write_baked_gltf
+
+        stem = scene_name or (Path(scene.path).stem if scene.path else "scene")
+        gpath = out / f"{stem}.baked.gltf"
+        write_baked_gltf(asset, gpath, {
+            int(r.node): {"uri": f"{r.name}.exr", "texCoord": settings.uv_set} for r in result.instances
+        })
+        written["gltf"] = str(gpath)
+    report["seconds"] = {**report["seconds"], "write": time.perf_counter() - t0}
+    rpath = out / "report.json"
+    written["report"] = str(rpath)
+    report["outputs"] = written
+    _atomic_write_text(rpath, json.dumps(report, indent=2))
+    result.report = report
+    return report

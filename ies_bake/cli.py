@@ -1,0 +1,192 @@
+"""``ies-bake``: a thin shell over the API. Each command turns its arguments into one call.
+
+    ies-bake bake SCENE -o OUT [options]     bake lightmaps for a .gltf/.glb scene
+    ies-bake demo [-o OUT]                   build the built-in furnished room and bake it
+    ies-bake ies info FILE [--json] [--plot OUT.png]
+    ies-bake devices                         list OpenCL devices
+
+Exit status: 0 success, 2 bad input or options (one line on stderr, no traceback), 1 internal error
+(traceback only with --debug).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from . import __version__
+from .errors import IesBakeError
+from .settings import BakeSettings
+
+
+def _add_bake_options(p: argparse.ArgumentParser) -> None:
+    d = BakeSettings()
+    size = p.add_mutually_exclusive_group()
+    size.add_argument("--resolution", type=int, metavar="N", help="N x N texels for every lightmap")
+    size.add_argument("--texel-density", type=float, metavar="D",
+                      help=f"texels per metre (default {d.texel_density:g}); size rounded up to a multiple of 4")
+    p.add_argument("--min-size", type=int, default=d.min_size, metavar="N", help=f"smallest lightmap side (default {d.min_size})")
+    p.add_argument("--max-size", type=int, default=d.max_size, metavar="N", help=f"largest lightmap side (default {d.max_size})")
+    p.add_argument("--samples", type=int, default=d.samples, metavar="S",
+                   help=f"S x S stratified samples per texel; 1 = texel centre (default {d.samples})")
+    p.add_argument("--padding", type=int, default=d.padding, metavar="P", help=f"gutter texels filled by dilation (default {d.padding})")
+    p.add_argument("--half", action="store_true", help="write half-float EXR channels (default float32)")
+    p.add_argument("--device", default=d.device,
+                   help="'auto' (PoCL CPU), 'numpy' (reference), or an OpenCL 'PLATFORM[:DEVICE]' index/name")
+    p.add_argument("--tile-size", type=int, default=d.tile_size, metavar="N", help=f"samples per tile; bounds memory (default {d.tile_size})")
+    p.add_argument("--threads", type=int, default=None, metavar="N", help="Embree tracing threads (default: all cores)")
+    p.add_argument("--no-shadows", action="store_true", help="skip Embree occlusion (unshadowed irradiance)")
+    p.add_argument("--inside-rays", type=int, default=d.inside_rays, metavar="N",
+                   help=f"rays per sample to detect samples buried in geometry; 0 disables (default {d.inside_rays})")
+    p.add_argument("--shadow-bias", type=float, default=None, metavar="M", help="shadow ray offset in metres (default: 1e-4 x scene size)")
+    p.add_argument("--profile-resolution", type=int, default=d.profile_resolution, metavar="R",
+                   help=f"octahedral grid size the IES profiles are resampled to (default {d.profile_resolution})")
+    p.add_argument("--no-previews", action="store_true", help="do not write PNG previews")
+    p.add_argument("--json", action="store_true", help="print report.json to stdout")
+
+
+def _settings_from(args, **extra) -> BakeSettings:
+    d = BakeSettings()
+    return BakeSettings(
+        resolution=args.resolution,
+        texel_density=args.texel_density if args.texel_density is not None else d.texel_density,
+        min_size=args.min_size, max_size=args.max_size, padding=args.padding, samples=args.samples,
+        inside_rays=args.inside_rays, shadows=not args.no_shadows, shadow_bias=args.shadow_bias,
+        device=args.device, tile_size=args.tile_size, threads=args.threads,
+        profile_resolution=args.profile_resolution, half=args.half, previews=not args.no_previews,
+        **extra,
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ies-bake",
+        description="Bake direct-irradiance lightmaps (lux) for glTF scenes lit by IES lights.",
+    )
+    parser.add_argument("--version", action="version", version=f"ies_bake {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("bake", help="bake lightmaps for a .gltf/.glb scene")
+    p.add_argument("scene", help=".gltf or .glb file with EXT_lights_ies (or KHR_lights_punctual) lights")
+    p.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder")
+    p.add_argument("--uv-set", type=int, choices=(0, 1), default=1, help="TEXCOORD_n holding lightmap UVs (default 1)")
+    p.add_argument("--generate-uvs", action="store_true", help="generate lightmap UVs with xatlas where missing")
+    p.add_argument("--allow-external", action="store_true",
+                   help="allow URIs outside the asset's folder (local files only; never the network)")
+    _add_bake_options(p)
+
+    p = sub.add_parser("demo", help="build the built-in furnished room with six IES luminaires and bake it")
+    p.add_argument("-o", "--output", default="ies_bake_demo", metavar="OUT", help="output folder (default ./ies_bake_demo)")
+    _add_bake_options(p)
+
+    p = sub.add_parser("ies", help="IES profile tools")
+    isub = p.add_subparsers(dest="ies_command", required=True, metavar="SUBCOMMAND")
+    q = isub.add_parser("info", help="describe an IES LM-63 file")
+    q.add_argument("file")
+    q.add_argument("--json", action="store_true", help="print one JSON object")
+    q.add_argument("--plot", metavar="OUT.png", help="write the polar candela diagram (C0-C180, C90-C270)")
+
+    sub.add_parser("devices", help="list OpenCL devices")
+    return parser
+
+
+def _print_bake_summary(report: dict, out: Path) -> None:
+    print(f"baked {len(report['instances'])} lightmaps from {len(report['lights'])} lights into {out}/")
+    width = max([len(r["name"]) for r in report["instances"]] + [8])
+    for r in report["instances"]:
+        print(f"  {r['name']:<{width}}  {r['width']:>4}x{r['height']:<4}  "
+              f"lux min {r['lux_min']:9.2f}  mean {r['lux_mean']:9.2f}  max {r['lux_max']:9.2f}")
+    s = report["seconds"]
+    culled = report["pairs_culled"] / report["pairs"] * 100 if report["pairs"] else 0.0
+    print(f"  {report['pairs']:,} texel-light pairs, {culled:.1f}% culled before tracing, "
+          f"{report['rays']:,} shadow rays; {s.get('total', 0):.2f} s")
+    for w in report.get("warnings", []):
+        print(f"  warning: {w}")
+    outs = report.get("outputs", {})
+    if outs.get("gltf"):
+        print(f"  baked scene: {outs['gltf']}")
+    print(f"  report: {outs.get('report')}")
+
+
+def _cmd_bake(args) -> int:
+    from .bake import bake, write_outputs
+
+    settings = _settings_from(args, uv_set=args.uv_set, generate_uvs=args.generate_uvs,
+                              allow_external=args.allow_external)
+    result = bake(args.scene, settings, progress=None)
+    report = write_outputs(result, args.output)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        _print_bake_summary(report, Path(args.output))
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    from .demo import run_demo
+
+    report = run_demo(args.output, _settings_from(args))
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(f"demo scene: {report['outputs']['scene']}")
+        _print_bake_summary(report, Path(args.output))
+    return 0
+
+
+def _cmd_ies_info(args) -> int:
+    from .ies import read_ies
+    from .photometry_report import describe, format_text, plot_polar
+
+    profile = read_ies(args.file)
+    desc = describe(profile)
+    if args.plot:
+        plot_polar(profile, args.plot)
+        desc["plot"] = str(args.plot)
+    if args.json:
+        print(json.dumps(desc, indent=2))
+    else:
+        print(format_text(desc))
+        if args.plot:
+            print(f"polar diagram: {args.plot}")
+    return 0
+
+
+def _cmd_devices(args) -> int:
+    from .runner import list_devices
+
+    devices = list_devices()
+    for d in devices:
+        print(d)
+    print("numpy (reference twin, always available)")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    handlers = {"bake": _cmd_bake, "demo": _cmd_demo, "ies": _cmd_ies_info, "devices": _cmd_devices}
+    try:
+        return handlers[args.command](args)
+    except IesBakeError as exc:
+        print(f"ies-bake: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # missing / unreadable input or output paths are the user's to fix
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"ies-bake: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("ies-bake: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a bug: one line unless --debug
+        if args.debug:
+            raise
+        print(f"ies-bake: internal error: {type(exc).__name__}: {exc} (rerun with --debug for the traceback)",
+              file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

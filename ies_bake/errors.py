@@ -1,0 +1,62 @@
+"""Error types for bad input. Each carries the file, the place in it and the reason.
+
+The CLI prints ``str(error)`` as one line and exits with status 2; internal bugs are other
+exception types and exit 1.
+"""
+from __future__ import annotations
+
+import os
+
+
+class IesBakeError(Exception):
+    """Base class: a problem with the user's input or settings, not a bug.
+
+    Attributes
+    ----------
+    path : str or None
+        The file the problem is in (as given by the user), or None for in-memory data.
+    where : str or None
+        The place: ``"line 12"`` for text files, a JSON pointer such as
+        ``"/nodes/3/extensions/EXT_lights_ies/light"`` for glTF, or an option name.
+    reason : str
+        What is wrong, in words.
+    """
+
+    def __init__(self, path: str | os.PathLike | None, where: str | None, reason: str):
+        self.path = None if path is None else os.fspath(path)
+        self.where = where
+        self.reason = reason
+        super().__init__(str(self))
+
+    def __str__(self) -> str:
+        parts = [p for p in (self.path, self.where) if p]
+        return ": ".join(parts + [self.reason])
+
+    def __reduce__(self):  # keep pickling (multiprocessing) working with the custom __init__
+        return (self.__class__, (self.path, self.where, self.reason))
+
+
+class IESParseError(IesBakeError):
+    """A malformed or unsupported IES LM-63 file. ``line`` is 1-based, or None."""
+
+    def __init__(self, path, line: int | None, reason: str):
+        self.line = line
+        super().__init__(path, None if line is None else f"line {line}", reason)
+
+    def __reduce__(self):
+        return (self.__class__, (self.path, self.line, self.reason))
+
+
+class GltfError(IesBakeError):
+    """A malformed or unsafe glTF/GLB asset. ``pointer`` is an RFC 6901 JSON pointer."""
+
+    def __init__(self, path, pointer: str | None, reason: str):
+        self.pointer = pointer
+        super().__init__(path, pointer, reason)
+
+    def __reduce__(self):
+        return (self.__class__, (self.path, self.pointer, self.reason))
+
+
+class BakeError(IesBakeError):
+    """Settings that cannot be honoured (bad option value, no OpenCL device, ...)."""

@@ -1,0 +1,162 @@
+"""Maps scene lights and texel samples to kernel buffers and calls the OpenCL kernels.
+
+Three kernels (``kernels/irradiance.cl``), one per stage of the per-tile pipeline in bake.py:
+
+    contribution   (L, k) unshadowed lux per unit multiplier: I(w) max(0, n.d) / r^2
+    shadow_rays    origins / directions / tfar for the (light, sample) pairs that survived culling
+    accumulate     per-texel mean over valid samples of sum_l contrib * multiplier * colour
+
+``reference.NumpyBackend`` is the numpy twin with the same interface (``--device numpy``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .runner import Runner
+
+
+@dataclass
+class LightsPack:
+    """The lights of a bake as flat float32 arrays (only lights that can emit).
+
+    position : (L, 4) float32, metres, world (w = 0)
+    light_from_world : (L, 3, 4) float32, rows of the rotation taking world vectors to light frame
+    grid_offset, grid_resolution : (L,) int32 into ``grids`` / the octahedral size R
+    grids : (G,) float32 candela, every distinct profile's ProfileGrid.values flattened once
+    rgb : (L, 4) float32, multiplier * colour (w = 0)
+    source_index : (L,) int, index of each packed light in Scene.lights
+    profile_grids : list of ProfileGrid, one per packed light (shared objects), for the numpy twin
+    """
+
+    position: np.ndarray
+    light_from_world: np.ndarray
+    grid_offset: np.ndarray
+    grid_resolution: np.ndarray
+    grids: np.ndarray
+    rgb: np.ndarray
+    source_index: np.ndarray
+    profile_grids: list
+
+    @property
+    def count(self) -> int:
+        return int(self.position.shape[0])
+
+
+def pack_lights(lights, grid_for) -> LightsPack:
+    """Pack the lights that can contribute. ``grid_for(light)`` returns its ProfileGrid; grids of
+    lights sharing a profile (same object) are stored once."""
+    keep = [i for i, l in enumerate(lights) if l.multiplier > 0 and float(np.max(l.color)) > 0]
+    offsets: dict[int, int] = {}
+    chunks, total = [], 0
+    pos = np.zeros((len(keep), 4), np.float32)
+    rot = np.zeros((len(keep), 3, 4), np.float32)
+    goff = np.zeros(len(keep), np.int32)
+    gres = np.zeros(len(keep), np.int32)
+    rgb = np.zeros((len(keep), 4), np.float32)
+    grids_per_light = []
+    for n, i in enumerate(keep):
+        light = lights[i]
+        grid = grid_for(light)
+        if id(grid) not in offsets:
+            offsets[id(grid)] = total
+            flat = np.ascontiguousarray(grid.values, dtype=np.float32).ravel()
+            chunks.append(flat)
+            total += flat.size
+        pos[n, :3] = light.position
+        rot[n, :, :3] = np.asarray(light.world_from_light, np.float64).T  # orthonormal: inverse = T
+        goff[n] = offsets[id(grid)]
+        gres[n] = grid.resolution
+        rgb[n, :3] = light.multiplier * np.clip(np.asarray(light.color, np.float64), 0.0, 1.0)
+        grids_per_light.append(grid)
+    if total >= 2**31:
+        raise ValueError("profile grids exceed 2^31 floats; lower profile_resolution")
+    grids = np.concatenate(chunks) if chunks else np.zeros(1, np.float32)
+    return LightsPack(pos, rot, goff, gres, grids, rgb, np.asarray(keep, np.int64), grids_per_light)
+
+
+def _f4(a: np.ndarray) -> np.ndarray:
+    """(k, 3) -> (k, 4) float32: OpenCL float4 is 16 bytes, a numpy (k, 3) row is 12."""
+    out = np.zeros((a.shape[0], 4), np.float32)
+    out[:, :3] = a
+    return out
+
+
+class OpenCLBackend:
+    """Runs the three kernels on one OpenCL device. Stateful per tile: ``load_samples`` uploads a
+    tile's samples once for both ``contribution`` and ``shadow_rays``."""
+
+    name = "opencl"
+
+    def __init__(self, pack: LightsPack, device: str = "auto", runner: Runner | None = None):
+        self.runner = runner or Runner(device)
+        self.pack = pack
+        r = self.runner
+        self._light_pos = r.to_device(pack.position)
+        self._light_rot = r.to_device(pack.light_from_world.reshape(-1, 4))
+        self._light_grid = r.to_device(np.stack([pack.grid_offset, pack.grid_resolution], 1).astype(np.int32))
+        self._grids = r.to_device(pack.grids)
+        self._rgb = r.to_device(pack.rgb)
+        self._k = 0
+
+    @property
+    def description(self) -> dict:
+        return {"backend": "opencl", **self.runner.description}
+
+    def load_samples(self, positions: np.ndarray, normals: np.ndarray, geo_normals: np.ndarray) -> None:
+        """positions, normals, geo_normals : (k, 3) float32, metres / unit, world."""
+        r = self.runner
+        self._k = int(positions.shape[0])
+        self._pos = r.to_device(_f4(positions))
+        self._nrm = r.to_device(_f4(normals))
+        self._geo = r.to_device(_f4(geo_normals))
+
+    def contribution(self) -> np.ndarray:
+        """(L, k) float32 lux per unit multiplier, unshadowed, for the loaded samples."""
+        r, k, L = self.runner, self._k, self.pack.count
+        out = np.empty((L, k), np.float32)
+        if L == 0 or k == 0:
+            return out
+        buf = r.empty(out.nbytes)
+        r.launch("contribution", k, np.int32(k), np.int32(L), self._pos, self._nrm,
+                 self._light_pos, self._light_rot, self._light_grid, self._grids, buf)
+        return r.read(buf, out)
+
+    def shadow_rays(self, pairs: np.ndarray, eps: float):
+        """pairs : (n,) int32 light-major codes light * k + sample. Returns origins (n, 3), unit
+        directions (n, 3) and tfar (n,), float32, world metres."""
+        r, n = self.runner, int(pairs.shape[0])
+        org = np.empty((n, 3), np.float32)
+        dirs = np.empty((n, 3), np.float32)
+        tfar = np.empty(n, np.float32)
+        if n == 0:
+            return org, dirs, tfar
+        b_org, b_dir, b_t = r.empty(org.nbytes), r.empty(dirs.nbytes), r.empty(tfar.nbytes)
+        r.launch("shadow_rays", n, np.int32(n), np.int32(self._k), np.float32(eps),
+                 r.to_device(pairs.astype(np.int32, copy=False)), self._pos, self._geo,
+                 self._light_pos, b_org, b_dir, b_t)
+        return r.read(b_org, org), r.read(b_dir, dirs), r.read(b_t, tfar)
+
+    def accumulate(self, start: np.ndarray, valid: np.ndarray, contrib: np.ndarray) -> np.ndarray:
+        """start : (t+1,) int32 sample offsets per texel; valid : (k,) bool; contrib : (L, k)
+        float32 with occluded pairs zeroed. Returns (t, 4) float32: RGB lux, valid-sample count."""
+        r = self.runner
+        t = int(start.shape[0]) - 1
+        out = np.empty((t, 4), np.float32)
+        if t <= 0:
+            return out
+        buf = r.empty(out.nbytes)
+        r.launch("accumulate", t, np.int32(t), np.int32(self._k), np.int32(self.pack.count),
+                 r.to_device(start.astype(np.int32, copy=False)),
+                 r.to_device(valid.astype(np.uint8)), r.to_device(contrib), self._rgb, buf)
+        return r.read(buf, out)
+
+
+def make_backend(pack: LightsPack, device: str = "auto"):
+    """``device == "numpy"`` gives the numpy twin, anything else an OpenCL device selector."""
+    if device == "numpy":
+        from .reference import NumpyBackend
+
+        return NumpyBackend(pack)
+    return OpenCLBackend(pack, device)

@@ -1,0 +1,82 @@
+"""numpy twins of every kernel in ``kernels/irradiance.cl`` (float64 inside, float32 out).
+
+Used by the tests to hold the kernels to stated tolerances and by ``--device numpy``. The maths is
+written independently of the kernel source, from the same definitions:
+
+    contribution[l, s] = I_l(light_from_world_l (p_s - x_l)/r) * max(0, n_s . d) / r^2
+    shadow ray: o = p + eps * sign(n_g . (x - p)) n_g, direction (x - o)/|x - o|, tfar = |x - o| - eps
+    accumulate[t] = sum over valid s in t of sum_l contrib[l, s] * rgb_l, divided by the valid count
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+class NumpyBackend:
+    """Same interface as irradiance.OpenCLBackend."""
+
+    name = "numpy"
+
+    def __init__(self, pack):
+        self.pack = pack
+        self._k = 0
+
+    @property
+    def description(self) -> dict:
+        return {"backend": "numpy", "numpy": np.__version__}
+
+    def load_samples(self, positions, normals, geo_normals) -> None:
+        self._pos = np.asarray(positions, np.float64)
+        self._nrm = np.asarray(normals, np.float64)
+        self._geo = np.asarray(geo_normals, np.float64)
+        self._k = self._pos.shape[0]
+
+    def contribution(self) -> np.ndarray:
+        pack, p, n = self.pack, self._pos, self._nrm
+        out = np.zeros((pack.count, self._k), np.float32)
+        for l in range(pack.count):
+            d = pack.position[l, :3].astype(np.float64) - p
+            r2 = np.einsum("ij,ij->i", d, d)
+            ok = r2 > 1e-12
+            r = np.sqrt(np.where(ok, r2, 1.0))
+            cosn = np.einsum("ij,ij->i", n, d) / r
+            ok &= cosn > 0
+            if not ok.any():
+                continue
+            w = -d[ok] / r[ok, None]
+            rot = pack.light_from_world[l, :, :3].astype(np.float64)
+            wl = w @ rot.T
+            cand = pack.profile_grids[l].lookup(wl)
+            out[l, ok] = cand * cosn[ok] / r2[ok]
+        return out
+
+    def shadow_rays(self, pairs, eps):
+        pairs = np.asarray(pairs, np.int64)
+        light, sample = np.divmod(pairs, self._k)
+        p = self._pos[sample]
+        ng = self._geo[sample]
+        x = self.pack.position[light, :3].astype(np.float64)
+        side = np.where(np.einsum("ij,ij->i", ng, x - p) >= 0, eps, -eps)
+        o = p + side[:, None] * ng
+        d = x - o
+        length = np.linalg.norm(d, axis=1)
+        u = d / np.where(length > 0, length, 1.0)[:, None]
+        return (o.astype(np.float32), u.astype(np.float32),
+                np.maximum(length - eps, 0.0).astype(np.float32))
+
+    def accumulate(self, start, valid, contrib):
+        start = np.asarray(start, np.int64)
+        t = start.shape[0] - 1
+        out = np.zeros((t, 4), np.float32)
+        if t <= 0:
+            return out
+        per_sample = contrib.astype(np.float64).T @ self.pack.rgb[:, :3].astype(np.float64)  # (k, 3)
+        v = np.asarray(valid, bool)
+        per_sample[~v] = 0.0
+        csum = np.concatenate([np.zeros((1, 3)), np.cumsum(per_sample, axis=0)])
+        ccount = np.concatenate([[0], np.cumsum(v)])
+        sums = csum[start[1:]] - csum[start[:-1]]
+        counts = (ccount[start[1:]] - ccount[start[:-1]]).astype(np.float64)
+        out[:, :3] = sums / np.where(counts > 0, counts, 1.0)[:, None]
+        out[:, 3] = counts
+        return out

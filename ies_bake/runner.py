@@ -1,0 +1,187 @@
+"""OpenCL plumbing: device choice, program build from ``kernels/*.cl``, launches with timing events.
+
+Nothing here knows about lighting. ``irradiance.py`` maps scene records to buffers and calls the
+kernels through a :class:`Runner`.
+"""
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .errors import BakeError
+
+#: Kernel sources, joined in this order into one program.
+KERNEL_FILES = ("irradiance.cl",)
+
+#: Every launch uses this work-group size (global sizes are padded to a multiple). PoCL compiles one
+#: specialisation per distinct local size, so a fixed size keeps the cold build to one compile.
+LOCAL_SIZE = 64
+
+
+def kernel_dir() -> Path:
+    """The folder holding the ``.cl`` files: ``kernels/`` of a source checkout, else the installed
+    ``ies_bake.kernels`` package data."""
+    checkout = Path(__file__).resolve().parent.parent / "kernels"
+    if (checkout / KERNEL_FILES[0]).is_file():
+        return checkout
+    return Path(str(resources.files("ies_bake.kernels")))
+
+
+def kernel_source() -> str:
+    folder = kernel_dir()
+    return "\n".join((folder / name).read_text(encoding="utf-8") for name in KERNEL_FILES)
+
+
+def _cl():
+    try:
+        import pyopencl as cl
+    except ImportError as exc:  # optional piece: fail late and loudly with the original error
+        raise BakeError(None, "--device", f"pyopencl is not importable ({exc}); use --device numpy") from exc
+    return cl
+
+
+def list_devices() -> list[str]:
+    """``"P:D platform / device (type, OpenCL C version)"`` for every OpenCL device found."""
+    cl = _cl()
+    out = []
+    try:
+        platforms = cl.get_platforms()
+    except cl.Error:
+        return out
+    for pi, plat in enumerate(platforms):
+        for di, dev in enumerate(plat.get_devices()):
+            kind = cl.device_type.to_string(dev.type)
+            out.append(f"{pi}:{di} {plat.name} / {dev.name} ({kind}, {dev.opencl_c_version})")
+    return out
+
+
+def select_device(spec: str = "auto"):
+    """Pick an OpenCL device.
+
+    spec : "auto" -> the first CPU device of a PoCL platform, else the first device of any platform;
+           "P" or "P:D" -> platform P (index or case-insensitive name substring), device D likewise.
+    """
+    cl = _cl()
+    try:
+        platforms = cl.get_platforms()
+    except cl.Error as exc:
+        raise BakeError(None, "--device", f"no OpenCL platform found ({exc})") from None
+    if not platforms:
+        raise BakeError(None, "--device", "no OpenCL platform found")
+
+    def pick(items, key, what):
+        if key == "":
+            return items[0]
+        if key.isdigit():
+            idx = int(key)
+            if idx < len(items):
+                return items[idx]
+            raise BakeError(None, "--device", f"{what} index {idx} out of range (have {len(items)})")
+        for it in items:
+            if key.lower() in it.name.lower():
+                return it
+        names = ", ".join(it.name for it in items)
+        raise BakeError(None, "--device", f"no {what} matches {key!r} (have: {names})")
+
+    if spec in ("auto", ""):
+        for plat in platforms:
+            if "portable" in plat.name.lower():
+                devs = plat.get_devices(device_type=cl.device_type.CPU) or plat.get_devices()
+                if devs:
+                    return devs[0]
+        for plat in platforms:
+            devs = plat.get_devices()
+            if devs:
+                return devs[0]
+        raise BakeError(None, "--device", "no OpenCL device found")
+    pkey, _, dkey = spec.partition(":")
+    plat = pick(platforms, pkey.strip(), "OpenCL platform")
+    devices = plat.get_devices()
+    if not devices:
+        raise BakeError(None, "--device", f"platform {plat.name!r} has no devices")
+    return pick(devices, dkey.strip(), "OpenCL device")
+
+
+@dataclass
+class KernelTimes:
+    """Accumulated device time per kernel from profiling events, seconds, plus build time."""
+
+    build_seconds: float = 0.0
+    kernel_seconds: dict = field(default_factory=dict)
+    launches: dict = field(default_factory=dict)
+
+    def add(self, name: str, seconds: float) -> None:
+        self.kernel_seconds[name] = self.kernel_seconds.get(name, 0.0) + seconds
+        self.launches[name] = self.launches.get(name, 0) + 1
+
+
+class Runner:
+    """One OpenCL context + in-order profiling queue + the built program."""
+
+    def __init__(self, device_spec: str = "auto"):
+        cl = _cl()
+        self.cl = cl
+        self.device = select_device(device_spec)
+        self.context = cl.Context([self.device])
+        self.queue = cl.CommandQueue(
+            self.context, properties=cl.command_queue_properties.PROFILING_ENABLE
+        )
+        self.times = KernelTimes()
+        t0 = time.perf_counter()
+        options = [f"-DLOCAL_SIZE={LOCAL_SIZE}", "-cl-mad-enable", "-cl-no-signed-zeros"]
+        try:
+            self.program = cl.Program(self.context, kernel_source()).build(options=options)
+        except cl.RuntimeError as exc:  # a build failure is a bug in kernels/, say so loudly
+            raise RuntimeError(f"OpenCL build of {kernel_dir()} failed:\n{exc}") from exc
+        self.kernels = {k.function_name: k for k in self.program.all_kernels()}
+        self.times.build_seconds = time.perf_counter() - t0
+
+    @property
+    def description(self) -> dict:
+        d = self.device
+        return {
+            "platform": d.platform.name,
+            "platform_version": d.platform.version,
+            "device": d.name,
+            "device_version": d.version,
+            "driver": d.driver_version,
+            "opencl_c": d.opencl_c_version,
+            "compute_units": d.max_compute_units,
+        }
+
+    # -- buffers -------------------------------------------------------------------------------
+    def to_device(self, array: np.ndarray):
+        mf = self.cl.mem_flags
+        array = np.ascontiguousarray(array)
+        if array.nbytes == 0:
+            array = np.zeros(1, dtype=array.dtype)
+        return self.cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=array)
+
+    def empty(self, nbytes: int):
+        return self.cl.Buffer(self.context, self.cl.mem_flags.READ_WRITE, size=max(int(nbytes), 4))
+
+    def read(self, buf, out: np.ndarray) -> np.ndarray:
+        self.cl.enqueue_copy(self.queue, out, buf)
+        return out
+
+    # -- launches ------------------------------------------------------------------------------
+    def launch(self, name: str, n_items: int, *args) -> None:
+        """Run kernel ``name`` over ``n_items`` work-items (padded to LOCAL_SIZE; kernels guard)."""
+        if n_items <= 0:
+            return
+        knl = self.kernels[name]
+        gsize = -(-n_items // LOCAL_SIZE) * LOCAL_SIZE
+        evt = knl(self.queue, (gsize,), (LOCAL_SIZE,), *args)
+        evt.wait()
+        self.times.add(name, (evt.profile.end - evt.profile.start) * 1e-9)
+
+
+def pocl_env_defaults() -> None:
+    """Keep PoCL's kernel cache in a writable place even where $HOME is read-only (CI, containers)."""
+    if "POCL_CACHE_DIR" not in os.environ and not os.access(os.path.expanduser("~"), os.W_OK):
+        os.environ["POCL_CACHE_DIR"] = os.path.join(os.environ.get("TMPDIR", "/tmp"), "ies_bake-pocl")

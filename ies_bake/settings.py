@@ -1,0 +1,112 @@
+"""The one settings object of a bake, with units and defaults.
+
+The CLI turns its arguments into exactly one :class:`BakeSettings`; the API takes the same object.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, asdict
+
+from .errors import BakeError
+
+
+@dataclass(frozen=True)
+class BakeSettings:
+    """How to bake. Every field has a unit or a meaning stated here.
+
+    Lightmap size (per instance, one lightmap each):
+      resolution : int or None
+          Fixed N x N texels for every instance. Overrides ``texel_density``.
+      texel_density : float
+          Texels per metre along each axis: N = sqrt(world area / UV area) * density, rounded up
+          to a multiple of 4 and clamped to [min_size, max_size]. Used when ``resolution`` is None.
+      min_size, max_size : int
+          Clamp for the density-derived size, texels.
+      padding : int
+          Gutter texels around UV charts filled by dilation (covered texels never change).
+
+    Sampling:
+      samples : int
+          S gives S x S stratified sub-samples per texel; 1 is exactly the texel centre.
+      inside_rays : int
+          Rays per sample used to detect samples buried inside geometry (most hits are back
+          faces); such samples are excluded from the mean and the coverage. 0 disables.
+      shadows : bool
+          Trace Embree occlusion rays. False gives unshadowed direct irradiance.
+      shadow_bias : float or None
+          Ray origin offset along the geometric normal, metres. None: 1e-4 x scene diagonal
+          (at least 1e-5 m).
+
+    Execution (never changes results beyond float rounding documented in tests):
+      device : str
+          "auto" (first OpenCL CPU device, PoCL preferred), "numpy" (the reference twin), or an
+          OpenCL selector "PLATFORM[:DEVICE]" (indices or case-insensitive name substrings).
+      tile_size : int
+          Texel samples processed per tile; bounds peak memory. Results do not depend on it.
+      threads : int or None
+          Threads for Embree tracing; None uses every core.
+      profile_resolution : int
+          Octahedral grid size R (R x R cells) each IES profile is resampled to for the kernels.
+
+    Output:
+      half : bool
+          Write EXR channels as half floats instead of float32.
+      previews : bool
+          Write PNG previews (tone-mapped and false-colour lux with legend).
+
+    Scene loading:
+      uv_set : int
+          Which TEXCOORD_n holds lightmap UVs (1 by default; 0 when the user asks).
+      generate_uvs : bool
+          Generate lightmap UVs with xatlas where the chosen set is missing.
+      allow_external : bool
+          Allow URIs outside the asset's folder (never the network).
+    """
+
+    resolution: int | None = None
+    texel_density: float = 16.0
+    min_size: int = 16
+    max_size: int = 4096
+    padding: int = 2
+    samples: int = 2
+    inside_rays: int = 8
+    shadows: bool = True
+    shadow_bias: float | None = None
+    device: str = "auto"
+    tile_size: int = 65536
+    threads: int | None = None
+    profile_resolution: int = 256
+    half: bool = False
+    previews: bool = True
+    uv_set: int = 1
+    generate_uvs: bool = False
+    allow_external: bool = False
+
+    def __post_init__(self):
+        def bad(name, why):
+            raise BakeError(None, f"--{name.replace('_', '-')}", why)
+
+        if self.resolution is not None and not (1 <= self.resolution <= 16384):
+            bad("resolution", f"must be in 1..16384, got {self.resolution}")
+        if not (self.texel_density > 0):
+            bad("texel_density", f"must be > 0 texels per metre, got {self.texel_density}")
+        if not (1 <= self.min_size <= self.max_size <= 16384):
+            bad("min_size", f"need 1 <= min-size <= max-size <= 16384, got {self.min_size}, {self.max_size}")
+        if not (0 <= self.padding <= 64):
+            bad("padding", f"must be in 0..64 texels, got {self.padding}")
+        if not (1 <= self.samples <= 16):
+            bad("samples", f"must be in 1..16, got {self.samples}")
+        if not (0 <= self.inside_rays <= 64):
+            bad("inside_rays", f"must be in 0..64, got {self.inside_rays}")
+        if self.shadow_bias is not None and not (self.shadow_bias > 0):
+            bad("shadow_bias", f"must be > 0 metres, got {self.shadow_bias}")
+        if not (256 <= self.tile_size <= 1 << 24):
+            bad("tile_size", f"must be in 256..16777216 samples, got {self.tile_size}")
+        if self.threads is not None and not (1 <= self.threads <= 256):
+            bad("threads", f"must be in 1..256, got {self.threads}")
+        if not (8 <= self.profile_resolution <= 2048):
+            bad("profile_resolution", f"must be in 8..2048, got {self.profile_resolution}")
+        if self.uv_set not in (0, 1):
+            bad("uv_set", f"must be 0 or 1, got {self.uv_set}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)

@@ -1,0 +1,37 @@
+"""Shared fixtures. ``shared_dir`` is ../shared beside the checkout (present on the team's machines
+and in CI); tests that need it skip with a clear reason elsewhere, e.g. on a user's fresh clone."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _find_shared() -> Path | None:
+    env = os.environ.get("IES_BAKE_SHARED")
+    cands = [Path(env)] if env else []
+    cands += [REPO.parent / "shared", REPO / "shared"]
+    for c in cands:
+        if (c / "ies" / "SOURCES.tsv").is_file():
+            return c
+    return None
+
+
+SHARED = _find_shared()
+
+
+@pytest.fixture(scope="session")
+def shared_dir() -> Path:
+    if SHARED is None:
+        pytest.skip("../shared (team sample IES files) is not present on this machine")
+    return SHARED
+
+
+@pytest.fixture(scope="session")
+def shared_ies_files(shared_dir) -> list[Path]:
+    files = sorted(p for p in (shared_dir / "ies").iterdir() if p.suffix.lower() == ".ies")
+    assert files, "no .ies files in ../shared/ies"
+    return files

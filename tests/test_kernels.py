@@ -1,0 +1,149 @@
+"""The OpenCL kernels against their numpy twins (reference.py), on every OpenCL device found.
+
+Tolerances: the kernels run in float32 with rsqrt/mad; the twin in float64. Contribution values agree
+to 2e-4 relative to the per-light maximum (a few float32 ulps amplified by the 1/r^2 and bilinear
+weights); ray origins/directions to 1e-5 m / 1e-5; accumulated texels to 1e-5 relative.
+"""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from ies_bake.ies import isotropic_profile, make_profile
+from ies_bake.irradiance import OpenCLBackend, pack_lights
+from ies_bake.reference import NumpyBackend
+
+CONTRIB_RTOL = 2e-4
+
+
+def _devices():
+    try:
+        import pyopencl as cl
+
+        specs = []
+        for pi, plat in enumerate(cl.get_platforms()):
+            for di, _ in enumerate(plat.get_devices()):
+                specs.append(f"{pi}:{di}")
+        return specs or ["auto"]
+    except Exception:  # no OpenCL at all: the test below reports it instead of passing quietly
+        return ["auto"]
+
+
+DEVICES = _devices()
+
+
+def _random_rotation(rng):
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    if np.linalg.det(q) < 0:
+        q[:, 0] *= -1
+    return q
+
+
+def _random_profile(rng, kind):
+    if kind == "iso":
+        return isotropic_profile(float(rng.uniform(10, 1000)))
+    v = np.linspace(0, 180, 37)
+    if kind == "C360":
+        h = np.linspace(0, 360, 25)
+    elif kind == "C90":
+        h = np.linspace(0, 90, 7)
+    else:
+        h = np.array([0.0])
+    cd = rng.uniform(0, 500, size=(h.size, v.size))
+    if kind == "C360":
+        cd[-1] = cd[0]
+    return make_profile(v, h, cd, photometric_type="C")
+
+
+def _scene(rng, n_lights, k):
+    kinds = ["iso", "C360", "C90", "sym"]
+    profiles = [_random_profile(rng, kinds[i % 4]) for i in range(4)]
+    lights = [SimpleNamespace(position=rng.uniform(-2, 2, 3), world_from_light=_random_rotation(rng),
+                              multiplier=float(rng.uniform(0.2, 3)), color=rng.uniform(0, 1, 3),
+                              profile=profiles[i % 4]) for i in range(n_lights)]
+    grids = {id(p): p.to_grid(64) for p in profiles}
+    pack = pack_lights(lights, lambda l: grids[id(l.profile)])
+    pos = rng.uniform(-3, 3, (k, 3)).astype(np.float32)
+    nrm = rng.normal(size=(k, 3))
+    nrm = (nrm / np.linalg.norm(nrm, axis=1)[:, None]).astype(np.float32)
+    geo = rng.normal(size=(k, 3))
+    geo = (geo / np.linalg.norm(geo, axis=1)[:, None]).astype(np.float32)
+    return pack, pos, nrm, geo
+
+
+@pytest.fixture(scope="module", params=DEVICES)
+def device(request):
+    return request.param
+
+
+def test_opencl_device_present():
+    import pyopencl as cl
+
+    assert any(p.get_devices() for p in cl.get_platforms()), "no OpenCL device (PoCL should be installed)"
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_contribution_matches_numpy_twin(device, seed):
+    rng = np.random.default_rng(seed)
+    pack, pos, nrm, geo = _scene(rng, 9, 5000)
+    cl_b, np_b = OpenCLBackend(pack, device), NumpyBackend(pack)
+    for b in (cl_b, np_b):
+        b.load_samples(pos, nrm, geo)
+    got, ref = cl_b.contribution(), np_b.contribution()
+    assert got.shape == ref.shape == (9, 5000)
+    scale = ref.max(axis=1, keepdims=True)
+    assert np.all(np.abs(got - ref) <= CONTRIB_RTOL * scale + 1e-6)
+    # back-facing pairs are exactly zero in both (the culling relies on it)
+    d = pack.position[:, None, :3] - pos[None]
+    back = np.einsum("ljk,jk->lj", d, nrm) < -1e-3
+    assert np.all(got[back] == 0) and np.all(ref[back] == 0)
+    assert (ref > 0).mean() > 0.2
+
+
+def test_shadow_rays_match_numpy_twin(device):
+    rng = np.random.default_rng(5)
+    pack, pos, nrm, geo = _scene(rng, 4, 3000)
+    cl_b, np_b = OpenCLBackend(pack, device), NumpyBackend(pack)
+    for b in (cl_b, np_b):
+        b.load_samples(pos, nrm, geo)
+    pairs = rng.choice(4 * 3000, size=5000, replace=False).astype(np.int32)
+    eps = 1e-3
+    o1, d1, t1 = cl_b.shadow_rays(pairs, eps)
+    o2, d2, t2 = np_b.shadow_rays(pairs, eps)
+    assert np.allclose(o1, o2, atol=1e-5) and np.allclose(d1, d2, atol=1e-5) and np.allclose(t1, t2, atol=1e-5)
+    # independent check of the definition: origin + tfar * dir lands eps short of the light
+    light = pairs // 3000
+    end = o2.astype(np.float64) + (t2.astype(np.float64) + eps)[:, None] * d2
+    assert np.allclose(end, pack.position[light, :3], atol=1e-4)
+    # the origin is offset towards the light's side of the geometric normal
+    sample = pairs % 3000
+    side = np.einsum("ij,ij->i", (o2 - pos[sample]).astype(np.float64), geo[sample])
+    to_light = np.einsum("ij,ij->i", pack.position[light, :3] - pos[sample], geo[sample])
+    assert np.all(np.sign(side) == np.where(to_light >= 0, 1, -1))
+
+
+def test_accumulate_matches_numpy_twin(device):
+    rng = np.random.default_rng(9)
+    pack, pos, nrm, geo = _scene(rng, 6, 4000)
+    cl_b, np_b = OpenCLBackend(pack, device), NumpyBackend(pack)
+    for b in (cl_b, np_b):
+        b.load_samples(pos, nrm, geo)
+    contrib = np_b.contribution()
+    counts = rng.integers(1, 9, size=1000)
+    start = np.r_[0, np.cumsum(counts)]
+    start = start[start <= 4000]
+    start = np.r_[start, 4000] if start[-1] != 4000 else start
+    valid = rng.random(4000) > 0.2
+    got = cl_b.accumulate(start.astype(np.int32), valid, contrib)
+    ref = np_b.accumulate(start, valid, contrib)
+    assert np.allclose(got, ref, rtol=1e-5, atol=1e-6)
+    # independent loop for a few texels
+    for t in rng.choice(start.size - 1, 10, replace=False):
+        s = np.arange(start[t], start[t + 1])
+        s = s[valid[s]]
+        expect = (contrib[:, s].T.astype(np.float64) @ pack.rgb[:, :3]).sum(0) / max(len(s), 1)
+        assert np.allclose(got[t, :3], expect, rtol=1e-5, atol=1e-6)
+        assert got[t, 3] == len(s)
