@@ -120,7 +120,7 @@ class OpenCLBackend:
             return out
         buf = r.empty(out.nbytes)
         r.launch("contribution", k, np.int32(k), np.int32(L), self._pos, self._nrm,
-                 self._light_pos, self._light_rot, self._light_grid, self._grids, buf)
+                 self._light_pos, self._light_rot, self._light_grid, self._grids, buf, rows=L)
         return r.read(buf, out)
 
     def shadow_rays(self, pairs: np.ndarray, eps: float):

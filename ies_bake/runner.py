@@ -170,13 +170,17 @@ class Runner:
         return out
 
     # -- launches ------------------------------------------------------------------------------
-    def launch(self, name: str, n_items: int, *args) -> None:
-        """Run kernel ``name`` over ``n_items`` work-items (padded to LOCAL_SIZE; kernels guard)."""
-        if n_items <= 0:
+    def launch(self, name: str, n_items: int, *args, rows: int = 1) -> None:
+        """Run kernel ``name`` over ``n_items`` work-items (padded to LOCAL_SIZE; kernels guard),
+        times ``rows`` in a second dimension when rows > 1."""
+        if n_items <= 0 or rows <= 0:
             return
         knl = self.kernels[name]
         gsize = -(-n_items // LOCAL_SIZE) * LOCAL_SIZE
-        evt = knl(self.queue, (gsize,), (LOCAL_SIZE,), *args)
+        if rows > 1:
+            evt = knl(self.queue, (gsize, rows), (LOCAL_SIZE, 1), *args)
+        else:
+            evt = knl(self.queue, (gsize,), (LOCAL_SIZE,), *args)
         evt.wait()
         self.times.add(name, (evt.profile.end - evt.profile.start) * 1e-9)
 
