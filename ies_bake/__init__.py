@@ -12,10 +12,14 @@ from __future__ import annotations
 
 import importlib
 
+__version__ = "0.1.0"
+
 from .errors import BakeError, GltfError, IESParseError, IesBakeError
 from .settings import BakeSettings
 
-__version__ = "0.1.0"
+# Imported eagerly (it is light: numpy only at import time) because the function shares its name
+# with the module ``ies_bake.bake``: importing the module later must not shadow the function.
+from .bake import BakeResult, bake, write_outputs
 
 _LAZY = {
     "read_ies": "ies",
@@ -23,15 +27,13 @@ _LAZY = {
     "IESProfile": "ies",
     "load_scene": "scene",
     "Scene": "scene",
-    "bake": "bake",
-    "BakeResult": "bake",
-    "write_outputs": "bake",
     "write_exr": "exr",
     "read_exr": "exr",
 }
 
 __all__ = sorted(
-    ["BakeError", "GltfError", "IESParseError", "IesBakeError", "BakeSettings", "__version__", *_LAZY]
+    ["BakeError", "GltfError", "IESParseError", "IesBakeError", "BakeSettings", "BakeResult", "bake",
+     "write_outputs", "__version__", *_LAZY]
 )
 
 

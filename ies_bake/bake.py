@@ -329,7 +329,8 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None)
     t0 = time.perf_counter()
     settings = result.settings
     report = dict(result.report)
-    written = {"exr": [], "previews": [], "gltf": None, "report": None}
+    written = {"scene": getattr(result.scene, "path", None), "exr": [], "previews": [], "gltf": None,
+               "report": None}
     lights_json = json.dumps(report["lights"])
     settings_json = json.dumps(settings.to_dict())
     for r in result.instances:

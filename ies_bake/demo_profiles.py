@@ -11,8 +11,9 @@ from pathlib import Path
 import numpy as np
 
 
-def _cd_for_flux(shape_flux_per_cd: float, lumens: float) -> float:
-    return lumens / shape_flux_per_cd
+def _tidy(cd):
+    """Candela rounded to 0.01 cd, so the files stay readable (the profile is what is written)."""
+    return np.round(np.asarray(cd, np.float64), 2)
 
 
 def downlight_round():
@@ -24,7 +25,7 @@ def downlight_round():
     n = 6
     i0 = 900.0 * (n + 1) / (2 * np.pi)
     cd = np.where(v < 90.0, i0 * np.cos(np.radians(np.minimum(v, 90.0))) ** n, 0.0)
-    return make_profile(v, [0.0], cd[None, :], photometric_type="C", keywords=[
+    return make_profile(v, [0.0], _tidy(cd[None, :]), photometric_type="C", keywords=[
         ("TEST", "ies_bake demo: analytic"), ("MANUFAC", "ies_bake"),
         ("LUMINAIRE", "round downlight, cos^6, 900 lm"), ("LAMPCAT", "LED")])
 
@@ -38,7 +39,7 @@ def pendant_bilateral():
     h = np.arange(0.0, 180.0 + 1e-9, 15.0)
     i0 = 350.0
     cd = i0 * np.cos(np.radians(v))[None, :] ** 2 * (1.0 + 0.5 * np.cos(np.radians(h)))[:, None]
-    return make_profile(v, h, cd, photometric_type="C", keywords=[
+    return make_profile(v, h, _tidy(cd), photometric_type="C", keywords=[
         ("TEST", "ies_bake demo: analytic"), ("MANUFAC", "ies_bake"),
         ("LUMINAIRE", "linear pendant, bilateral 0-180"), ("LAMPCAT", "LED")])
 
@@ -54,7 +55,7 @@ def wallwasher_asymmetric():
     lobe = np.exp(-(((v - 45.0) / 22.0) ** 2)) * (v < 90.0)
     aim = np.maximum(0.0, np.cos(np.radians(h - 90.0))) ** 2
     cd = i0 * lobe[None, :] * (0.12 + 0.88 * aim[:, None])
-    return make_profile(v, h, cd, photometric_type="C", keywords=[
+    return make_profile(v, h, _tidy(cd), photometric_type="C", keywords=[
         ("TEST", "ies_bake demo: analytic"), ("MANUFAC", "ies_bake"),
         ("LUMINAIRE", "asymmetric wall-washer, lobe towards H90"), ("LAMPCAT", "LED")])
 
@@ -70,7 +71,7 @@ def sconce_90_270():
     c = np.cos(np.radians(v))
     vert = np.where(v <= 90.0, c**2, 0.6 * c**2)
     cd = i0 * vert[None, :] * (1.0 + 0.5 * np.sin(np.radians(h)))[:, None]
-    return make_profile(v, h, cd, photometric_type="C", keywords=[
+    return make_profile(v, h, _tidy(cd), photometric_type="C", keywords=[
         ("TEST", "ies_bake demo: analytic"), ("MANUFAC", "ies_bake"),
         ("LUMINAIRE", "up/down wall sconce, LM-63-1995 90-270"), ("LAMPCAT", "LED")])
 
@@ -84,7 +85,7 @@ def flood_type_b():
     v = np.arange(-90.0, 90.0 + 1e-9, 5.0)
     i0 = 4200.0
     cd = i0 * np.exp(-((h[:, None] / 22.0) ** 2) - (v[None, :] / 14.0) ** 2)
-    return make_profile(v, h, cd, photometric_type="B", keywords=[
+    return make_profile(v, h, _tidy(cd), photometric_type="B", keywords=[
         ("TEST", "ies_bake demo: analytic"), ("MANUFAC", "ies_bake"),
         ("LUMINAIRE", "Type B flood, 44 x 28 deg"), ("LAMPCAT", "LED")])
 
@@ -97,7 +98,7 @@ def downlight_quadrant():
     h = np.arange(0.0, 90.0 + 1e-9, 10.0)
     i0 = 600.0
     cd = i0 * np.cos(np.radians(v))[None, :] ** 4 * (1.0 + 0.35 * np.cos(np.radians(4 * h)))[:, None]
-    return make_profile(v, h, cd, photometric_type="C", keywords=[
+    return make_profile(v, h, _tidy(cd), photometric_type="C", keywords=[
         ("TEST", "ies_bake demo: analytic"), ("MANUFAC", "ies_bake"),
         ("LUMINAIRE", "square downlight, quadrant symmetric"), ("LAMPCAT", "LED")])
 

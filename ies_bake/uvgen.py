@@ -1,0 +1,177 @@
+"""Lightmap UV generation with xatlas, cached by mesh content.
+
+All primitives of one mesh are charted into one shared atlas (one lightmap per instance covers the
+whole mesh). xatlas splits vertices along chart seams: ``vmapping[k]`` is the source vertex of new
+vertex ``k``, so every other attribute is remapped as ``attr[vmapping]``; face count, face order
+and corner order are preserved (``positions[vmapping[triangles]] == positions[input triangles]``).
+
+xatlas takes about 15 s per 100k triangles, so results are cached:
+
+- in process, keyed by the content hash below;
+- on disk as ``<key>.npz`` in ``$IES_BAKE_CACHE`` if set, else the platform cache folder
+  (``$XDG_CACHE_HOME/ies_bake/uv`` or ``~/.cache/ies_bake/uv`` on Linux, ``~/Library/Caches/ies_bake/uv``
+  on macOS, ``%LOCALAPPDATA%\\ies_bake\\Cache\\uv`` on Windows). The key is a SHA-256 of a format tag,
+  the xatlas options and each primitive's float32 positions and uint32 triangles. A cache file that
+  fails validation (shapes, index ranges, the positions identity above) is ignored and rewritten;
+  an unwritable cache folder only costs the regeneration next time.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+_FORMAT = b"ies_bake-uvgen-v1"
+_MEMO: dict[str, list["ChartedPrimitive"]] = {}
+_MEMO_MAX = 64
+
+#: Pack options: atlas resolution (texels) and chart padding (texels of that resolution).
+DEFAULT_RESOLUTION = 1024
+DEFAULT_PADDING = 4
+
+
+@dataclass(frozen=True)
+class ChartedPrimitive:
+    """One primitive's share of a generated atlas.
+
+    vmapping : (k,) uint32, source vertex index of each new vertex
+    triangles : (m, 3) uint32, into the new vertices; same faces, order and winding as the input
+    uvs : (k, 2) float32 in [0, 1], glTF convention ((0, 0) = image top-left)
+    """
+
+    vmapping: np.ndarray
+    triangles: np.ndarray
+    uvs: np.ndarray
+
+
+def default_cache_dir() -> Path:
+    """``$IES_BAKE_CACHE`` or the platform's per-user cache folder for ies_bake UVs."""
+    env = os.environ.get("IES_BAKE_CACHE")
+    if env:
+        return Path(env)
+    if sys.platform == "win32":
+        base = Path(os.environ.get("LOCALAPPDATA") or Path.home() / "AppData" / "Local") / "ies_bake" / "Cache"
+    elif sys.platform == "darwin":
+        base = Path.home() / "Library" / "Caches" / "ies_bake"
+    else:
+        base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ies_bake"
+    return base / "uv"
+
+
+def cache_key(primitives: Sequence[tuple[np.ndarray, np.ndarray]], resolution: int, padding: int) -> str:
+    """SHA-256 hex of the mesh content (positions + triangles bytes) and the options."""
+    import xatlas
+
+    h = hashlib.sha256(_FORMAT)
+    h.update(f"|xatlas={getattr(xatlas, '__version__', '?')}|res={resolution}|pad={padding}|n={len(primitives)}".encode())
+    for pos, tri in primitives:
+        p = np.ascontiguousarray(pos, dtype="<f4")
+        t = np.ascontiguousarray(tri, dtype="<u4")
+        h.update(np.array([p.shape[0], t.shape[0]], dtype="<u8").tobytes())
+        h.update(p.tobytes())
+        h.update(t.tobytes())
+    return h.hexdigest()
+
+
+def _valid(parts: list[ChartedPrimitive], primitives) -> bool:
+    if len(parts) != len(primitives):
+        return False
+    for part, (pos, tri) in zip(parts, primitives):
+        vm, t, uv = part.vmapping, part.triangles, part.uvs
+        if (vm.ndim != 1 or t.shape != np.shape(tri) or uv.shape != (vm.shape[0], 2)
+                or not np.all(np.isfinite(uv))):
+            return False
+        if vm.size and int(vm.max()) >= len(pos):
+            return False
+        if t.size and int(t.max()) >= vm.shape[0]:
+            return False
+        if not np.array_equal(np.asarray(pos)[vm[t]], np.asarray(pos)[np.asarray(tri)]):
+            return False
+    return True
+
+
+def _load(path: Path, primitives) -> list[ChartedPrimitive] | None:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            n = int(z["count"])
+            parts = [ChartedPrimitive(z[f"vmapping{i}"].astype(np.uint32), z[f"triangles{i}"].astype(np.uint32),
+                                      z[f"uvs{i}"].astype(np.float32)) for i in range(n)]
+    except (OSError, KeyError, ValueError, EOFError):
+        return None
+    return parts if _valid(parts, primitives) else None
+
+
+def _store(path: Path, parts: list[ChartedPrimitive]) -> None:
+    from .gltf import atomic_write_bytes
+
+    arrays = {"count": np.array(len(parts))}
+    for i, p in enumerate(parts):
+        arrays[f"vmapping{i}"], arrays[f"triangles{i}"], arrays[f"uvs{i}"] = p.vmapping, p.triangles, p.uvs
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    try:
+        atomic_write_bytes(path, buf.getvalue())
+    except OSError:
+        pass  # a read-only cache only costs the regeneration next time
+
+
+def _run_xatlas(primitives, resolution: int, padding: int) -> list[ChartedPrimitive]:
+    import xatlas
+
+    atlas = xatlas.Atlas()
+    for pos, tri in primitives:
+        atlas.add_mesh(np.ascontiguousarray(pos, np.float32), np.ascontiguousarray(tri, np.uint32))
+    pack = xatlas.PackOptions()
+    pack.resolution = int(resolution)
+    pack.padding = int(padding)
+    pack.bilinear = True
+    atlas.generate(xatlas.ChartOptions(), pack)
+    if atlas.atlas_count != 1:
+        raise RuntimeError(f"xatlas produced {atlas.atlas_count} atlases; ies_bake needs one per mesh")
+    out = []
+    for i in range(len(primitives)):
+        vm, tri, uv = atlas[i]
+        out.append(ChartedPrimitive(np.asarray(vm, np.uint32), np.asarray(tri, np.uint32).reshape(-1, 3),
+                                    np.asarray(uv, np.float32).reshape(-1, 2)))
+    return out
+
+
+def generate_lightmap_uvs(primitives: Sequence[tuple[np.ndarray, np.ndarray]], *,
+                          resolution: int = DEFAULT_RESOLUTION, padding: int = DEFAULT_PADDING,
+                          cache_dir: str | os.PathLike | None = None, use_cache: bool = True) -> list[ChartedPrimitive]:
+    """Chart the primitives of one mesh into one atlas.
+
+    primitives : sequence of (positions (n, 3) float32 metres, mesh-local; triangles (m, 3) uint32)
+    Returns one :class:`ChartedPrimitive` per input primitive. ``cache_dir`` defaults to
+    :func:`default_cache_dir`; ``use_cache=False`` bypasses both the memo and the disk cache.
+    Raises RuntimeError when xatlas fails.
+    """
+    prims = [(np.ascontiguousarray(p, np.float32).reshape(-1, 3), np.ascontiguousarray(t, np.uint32).reshape(-1, 3))
+             for p, t in primitives]
+    if not use_cache:
+        return _run_xatlas(prims, resolution, padding)
+    key = cache_key(prims, resolution, padding)
+    hit = _MEMO.get(key)
+    if hit is not None:
+        return hit
+    path = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    file = path / f"{key}.npz"
+    parts = _load(file, prims) if file.is_file() else None
+    if parts is None:
+        parts = _run_xatlas(prims, resolution, padding)
+        _store(file, parts)
+    if len(_MEMO) >= _MEMO_MAX:
+        _MEMO.pop(next(iter(_MEMO)))
+    _MEMO[key] = parts
+    return parts
+
+
+def clear_memo() -> None:
+    """Forget the in-process results (tests use it to exercise the disk cache)."""
+    _MEMO.clear()
