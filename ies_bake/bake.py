@@ -223,9 +223,9 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
                 n_samples += k
                 if settings.inside_rays > 0 and vis is not None:
                     with stages("inside"):
-                        origins = pos + eps * geo
-                        valid = ~vis.inside(origins.astype(np.float32), geo, settings.inside_rays)
-                    totals["inside_rays"] += k * settings.inside_rays
+                        before = vis.rays_traced
+                        valid = ~vis.inside(pos, geo, settings.inside_rays, offset=eps)
+                    totals["inside_rays"] += vis.rays_traced - before
                 else:
                     valid = np.ones(k, bool)
                 n_invalid += int(k - valid.sum())

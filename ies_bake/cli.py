@@ -20,6 +20,11 @@ from .errors import IesBakeError
 from .settings import BakeSettings
 
 
+#: The demo room bakes at 32 texels per metre (3 cm texels) unless told otherwise: about 0.6 M
+#: texels, a second or two on 2 cores.
+DEMO_TEXEL_DENSITY = 32.0
+
+
 def _add_bake_options(p: argparse.ArgumentParser) -> None:
     d = BakeSettings()
     size = p.add_mutually_exclusive_group()
@@ -46,11 +51,14 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print report.json to stdout")
 
 
-def _settings_from(args, **extra) -> BakeSettings:
+def _settings_from(args, *, default_density: float | None = None, **extra) -> BakeSettings:
     d = BakeSettings()
+    density = args.texel_density
+    if density is None:
+        density = default_density if default_density is not None else d.texel_density
     return BakeSettings(
         resolution=args.resolution,
-        texel_density=args.texel_density if args.texel_density is not None else d.texel_density,
+        texel_density=density,
         min_size=args.min_size, max_size=args.max_size, padding=args.padding, samples=args.samples,
         inside_rays=args.inside_rays, shadows=not args.no_shadows, shadow_bias=args.shadow_bias,
         device=args.device, tile_size=args.tile_size, threads=args.threads,
@@ -127,7 +135,7 @@ def _cmd_bake(args) -> int:
 def _cmd_demo(args) -> int:
     from .demo import run_demo
 
-    report = run_demo(args.output, _settings_from(args))
+    report = run_demo(args.output, _settings_from(args, default_density=DEMO_TEXEL_DENSITY))
     if args.json:
         print(json.dumps(report, indent=2))
     else:

@@ -68,7 +68,7 @@ LUMINAIRES = {
     "downlight_1": ("downlight_round.ies", (1.5, 2.78, -1.3), DOWN, (0, 0, -1), 1.0),
     "downlight_2": ("downlight_round.ies", (-1.8, 2.78, -1.3), DOWN, (0, 0, -1), 1.0),
     "pendant": ("pendant_bilateral.ies", (-0.5, 1.9, 0.0), DOWN, (1, 0, 0), 1.0),
-    "wallwasher": ("wallwasher_asymmetric.ies", (2.55, 2.78, 0.3), DOWN, (0, 0, 1), 1.0),
+    "wallwasher": ("wallwasher_asymmetric.ies", (2.05, 2.78, 0.3), DOWN, (0, 0, 1), 1.0),
     "sconce": ("sconce_90_270.ies", (-2.88, 1.9, 1.2), DOWN, (0, 0, 1), 1.0),
     "flood": ("flood_type_b.ies", (2.3, 0.15, -2.05), (-0.15, 1.0, -0.45), (0, 0, -1), 1.0),
     "downlight_door": ("downlight_quadrant.ies", (1.3, 2.78, 1.6), DOWN, (0, 0, -1), 1.0),

@@ -45,14 +45,14 @@ def pendant_bilateral():
 
 
 def wallwasher_asymmetric():
-    """Type C, no symmetry (H 0..360): a lobe at V ~ 45 deg thrown towards H90 (-X in the light
+    """Type C, no symmetry (H 0..360): a lobe at V ~ 55 deg thrown towards H90 (-X in the light
     frame) with a small symmetric base, so the wall it faces is washed brighter than the room."""
     from .ies import make_profile
 
     v = np.arange(0.0, 180.0 + 1e-9, 5.0)
     h = np.arange(0.0, 360.0 + 1e-9, 10.0)
     i0 = 1400.0
-    lobe = np.exp(-(((v - 45.0) / 22.0) ** 2)) * (v < 90.0)
+    lobe = np.exp(-(((v - 55.0) / 20.0) ** 2)) * (v < 90.0)
     aim = np.maximum(0.0, np.cos(np.radians(h - 90.0))) ** 2
     cd = i0 * lobe[None, :] * (0.12 + 0.88 * aim[:, None])
     return make_profile(v, h, _tidy(cd), photometric_type="C", keywords=[

@@ -465,7 +465,13 @@ def test_round_trip_tilt_include_and_exact_floats(tmp_path):
         write_ies(p, tmp_path / "g.ies", version="LM-63-2019")
     assert not (tmp_path / "g.ies").exists()
     with pytest.raises(ValueError, match="LM-63-2002 or LM-63-2019"):
-        write_ies(p, tmp_path / "g.ies", version="LM-63-1995")
+        write_ies(p, tmp_path / "g.ies", version="LM-63-1991")
+    # LM-63-1995 has the 2002 layout under its own version line
+    p.tilt, p.tilt_data = "NONE", None
+    write_ies(p, tmp_path / "h.ies", version="LM-63-1995")
+    h = read_ies(tmp_path / "h.ies")
+    assert h.version == "LM-63-1995" and h.version_line == "IESNA:LM-63-1995"
+    _assert_same_profile(p, h, version="LM-63-1995", exclude=())
 
 
 def test_write_is_atomic(tmp_path, monkeypatch):

@@ -1,0 +1,309 @@
+"""Ray visibility against every instance's world triangles.
+
+Two backends with one interface (``occluded``, ``inside``, ``rays_traced``, ``epsilon``):
+
+* :class:`EmbreeVisibility` -- embreex (Embree 4). All instances go into ONE Embree geometry
+  (primID = index into the concatenated triangle list), built from float32 vertices recentred on
+  the scene's bounding-box centre so that far-from-origin scenes keep their float32 precision; the
+  same shift is applied to every ray origin. embreex's ``run`` is a serial loop that releases the
+  GIL, so rays are split into chunks traced by a thread pool (every core by default). Results
+  never depend on the thread count or chunking: every ray is independent.
+* :class:`BruteForceVisibility` -- Moller-Trumbore in float64 numpy against every triangle,
+  chunked; for tests and tiny scenes.
+
+Conventions that bite (checked by tests): embreex's ``OCCLUDED`` query returns 0 for a blocked
+ray and -1 for a clear one; its near distance is fixed at 0, so callers offset ray origins off
+their own surface (:func:`offset_origins`, :func:`scene_epsilon`) and shorten tfar by the same
+epsilon (Embree makes no promise for hits within rounding of tnear or tfar); there is no
+back-face culling.
+"""
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+
+# Rays per embreex call: large enough to amortise the ~1 us call overhead (>= 1k rays reach full
+# speed), small enough that the per-chunk float32 copies stay a few MB.
+_CHUNK_RAYS = 1 << 16
+# Ray-triangle pairs per brute-force block (float64 temporaries of ~(pairs x 3 x 8) bytes each).
+_BRUTE_PAIRS = 1 << 18
+# Rays per inside() block (origins x n_rays), bounds the direction array.
+_INSIDE_RAYS = 1 << 20
+
+
+def scene_epsilon(scene) -> float:
+    """Ray-origin offset for ``scene``, metres: 1e-4 x bounding-box diagonal, at least 1e-5 m."""
+    lo, hi = scene.bounds()
+    diag = float(np.linalg.norm(np.asarray(hi, np.float64) - np.asarray(lo, np.float64)))
+    if not np.isfinite(diag):
+        diag = 0.0
+    return max(1e-4 * diag, 1e-5)
+
+
+def offset_origins(positions, geo_normals, directions=None, eps: float = 1e-5) -> np.ndarray:
+    """Ray origins p + eps * n_g, float32 (n, 3), metres, world.
+
+    positions : (n, 3) metres, world; geo_normals : (n, 3) unit geometric normals.
+    directions : (n, 3) or None. When given, the normal is flipped per ray to the side the ray
+        leaves towards (dot(d, n_g) >= 0), so a ray never starts behind its own surface.
+    """
+    p = np.asarray(positions, np.float64)
+    n = np.asarray(geo_normals, np.float64)
+    if p.shape != n.shape or p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"positions {p.shape} and geo_normals {n.shape} must both be (n, 3)")
+    if directions is not None:
+        d = np.asarray(directions, np.float64)
+        if d.shape != p.shape:
+            raise ValueError(f"directions {d.shape} must match positions {p.shape}")
+        side = np.where(np.einsum("ij,ij->i", d, n) < 0.0, -1.0, 1.0)
+        n = n * side[:, None]
+    return (p + float(eps) * n).astype(np.float32)
+
+
+def hemisphere_directions(n_rays: int) -> np.ndarray:
+    """Fixed spherical-Fibonacci set of ``n_rays`` unit directions over the +Z hemisphere,
+    (n_rays, 3) float64, equal solid angle each (z uniform in (0, 1))."""
+    i = np.arange(n_rays, dtype=np.float64)
+    z = 1.0 - (i + 0.5) / n_rays
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    phi = i * (np.pi * (3.0 - np.sqrt(5.0)))       # golden angle
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def _frames(normals: np.ndarray):
+    """Orthonormal tangent frames (t, b) around unit normals (n, 3) (Duff et al. 2017)."""
+    x, y, z = normals[:, 0], normals[:, 1], normals[:, 2]
+    s = np.where(z >= 0.0, 1.0, -1.0)
+    a = -1.0 / (s + z)
+    b = x * y * a
+    t = np.stack([1.0 + s * x * x * a, s * b, -s * x], axis=1)
+    bt = np.stack([b, s + y * y * a, -y], axis=1)
+    return t, bt
+
+
+def scene_triangles(scene) -> np.ndarray:
+    """Every instance's world triangles concatenated, (F, 3, 3) float64 metres (CCW = front)."""
+    tris = []
+    for inst in scene.instances:
+        pos = np.asarray(inst.positions, np.float64)
+        idx = np.asarray(inst.triangles).astype(np.int64)
+        if idx.size:
+            tris.append(pos[idx])
+    return np.concatenate(tris) if tris else np.zeros((0, 3, 3))
+
+
+def _check_rays(origins, directions, tfar=None):
+    o = np.asarray(origins)
+    d = np.asarray(directions)
+    if o.ndim != 2 or o.shape[1] != 3:
+        raise ValueError(f"origins must be (n, 3), got {o.shape}")
+    if d.shape != o.shape:
+        raise ValueError(f"directions {d.shape} must match origins {o.shape}")
+    if tfar is None:
+        return o, d, None
+    t = np.asarray(tfar)
+    if t.shape != (o.shape[0],):   # embreex reads past a short dists array without a word
+        raise ValueError(f"tfar must be ({o.shape[0]},), got {t.shape}")
+    return o, d, t
+
+
+class _Visibility:
+    """Shared logic; subclasses provide ``_occluded_block`` and ``_closest_block``."""
+
+    def __init__(self, scene, threads: int | None):
+        self.triangles = scene_triangles(scene)                  # (F, 3, 3) float64 world
+        e1 = self.triangles[:, 1] - self.triangles[:, 0]
+        e2 = self.triangles[:, 2] - self.triangles[:, 0]
+        g = np.cross(e1, e2)
+        gl = np.linalg.norm(g, axis=1, keepdims=True)
+        self.face_normals = np.divide(g, gl, out=np.zeros_like(g), where=gl > 0)   # (F, 3) unit
+        if self.triangles.shape[0]:
+            lo = self.triangles.reshape(-1, 3).min(axis=0)
+            hi = self.triangles.reshape(-1, 3).max(axis=0)
+            self.centre = 0.5 * (lo + hi)
+        else:
+            self.centre = np.zeros(3)
+        self.epsilon = scene_epsilon(scene)
+        if threads is None:
+            threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        self.threads = max(1, int(threads or 1))
+        self.rays_traced = 0
+
+    # -- public interface ---------------------------------------------------------------------
+    def occluded(self, origins, directions, tfar) -> np.ndarray:
+        """Shadow rays. origins (n, 3) metres world (already offset off their surface),
+        directions (n, 3) unit, tfar (n,) metres. Returns (n,) bool, True where any triangle is
+        hit at 0 <= t <= tfar."""
+        o, d, t = _check_rays(origins, directions, tfar)
+        n = o.shape[0]
+        self.rays_traced += n
+        out = np.zeros(n, dtype=bool)
+        if n == 0 or self.triangles.shape[0] == 0:
+            return out
+        self._run(lambda s: self._occluded_block(o[s], d[s], t[s], out, s), n)
+        return out
+
+    def closest(self, origins, directions) -> np.ndarray:
+        """Closest-hit triangle index (into :attr:`triangles`) per ray, -1 for a miss; (n,) int64."""
+        o, d, _ = _check_rays(origins, directions)
+        n = o.shape[0]
+        self.rays_traced += n
+        out = np.full(n, -1, dtype=np.int64)
+        if n == 0 or self.triangles.shape[0] == 0:
+            return out
+        self._run(lambda s: self._closest_block(o[s], d[s], out, s), n)
+        return out
+
+    def inside(self, origins, normals, n_rays: int, *, offset: float | None = None) -> np.ndarray:
+        """Which samples are buried inside geometry. (n,) bool.
+
+        origins : (n, 3) metres world, sample positions; normals : (n, 3) unit normals of the
+        sample's surface (geometric normals). Each origin is moved ``offset`` metres (default
+        :attr:`epsilon`) along its normal -- harmless if the caller already offset it -- and
+        casts the fixed :func:`hemisphere_directions` set of ``n_rays`` rays around the normal.
+        A ray whose closest hit is a triangle's back face (dot(ray, face normal) > 0) votes
+        "inside"; front-face hits and misses vote "outside". Rule: inside iff back-face hits >
+        n_rays / 2, a strict majority of all rays. So a texel under a box standing on the floor,
+        or inside a wall that pokes through another, is inside (every ray meets a back face),
+        while a texel in an open or closed room is not, and neither is a floor texel beside a
+        one-sided wall that shows it its back (at most half the hemisphere sees that wall).
+        This is the back-face test of Unity's "backface tolerance", Bakery and Godot's
+        LightmapperRD. Deterministic (no randomness).
+
+        Two passes, exactly equivalent to casting every ray: the first ceil(n/2) rays are cast
+        for all samples; a sample with no back-face hit among them cannot reach the majority,
+        so only the others cast the remaining rays. Most samples stop after the first pass.
+        """
+        o, nrm, _ = _check_rays(origins, normals)
+        n_rays = int(n_rays)
+        if n_rays < 1:
+            raise ValueError(f"n_rays must be >= 1, got {n_rays}")
+        n = o.shape[0]
+        result = np.zeros(n, dtype=bool)
+        if n == 0 or self.triangles.shape[0] == 0:
+            return result
+        eps = self.epsilon if offset is None else float(offset)
+        local = hemisphere_directions(n_rays)
+        first = (n_rays + 1) // 2
+        nrm64 = np.asarray(nrm, np.float64)
+        nrm64 = nrm64 / np.maximum(np.linalg.norm(nrm64, axis=1, keepdims=True), 1e-30)
+        org64 = np.asarray(o, np.float64) + eps * nrm64
+
+        def back_hits(idx, dirs_local):
+            """Back-face hit counts (len(idx),) for the rays ``dirs_local`` (m, 3) around normals."""
+            m = dirs_local.shape[0]
+            counts = np.zeros(idx.shape[0], np.int64)
+            block = max(1, _INSIDE_RAYS // m)
+            for b0 in range(0, idx.shape[0], block):
+                sel = idx[b0:b0 + block]
+                nb = nrm64[sel]
+                t, bt = _frames(nb)
+                dirs = (dirs_local[None, :, 0:1] * t[:, None, :] + dirs_local[None, :, 1:2] * bt[:, None, :]
+                        + dirs_local[None, :, 2:3] * nb[:, None, :]).reshape(-1, 3)
+                org = np.repeat(org64[sel], m, axis=0)
+                prim = self.closest(org, dirs)
+                hit = prim >= 0
+                facing = np.einsum("ij,ij->i", dirs, self.face_normals[np.where(hit, prim, 0)])
+                counts[b0:b0 + block] = (hit & (facing > 0.0)).reshape(-1, m).sum(axis=1)
+            return counts
+
+        all_idx = np.arange(n)
+        backs = back_hits(all_idx, local[:first])
+        more = all_idx[backs > 0]
+        if first < n_rays and more.size:
+            backs[more] += back_hits(more, local[first:])
+        result[:] = 2 * backs > n_rays
+        return result
+
+    # -- helpers ------------------------------------------------------------------------------
+    def _run(self, work, n: int):
+        chunks = [slice(i, min(n, i + _CHUNK_RAYS)) for i in range(0, n, _CHUNK_RAYS)]
+        if self.threads == 1 or len(chunks) == 1:
+            for s in chunks:
+                work(s)
+            return
+        with ThreadPoolExecutor(max_workers=min(self.threads, len(chunks))) as pool:
+            for f in [pool.submit(work, s) for s in chunks]:
+                f.result()                                   # re-raise worker errors
+
+
+class EmbreeVisibility(_Visibility):
+    """Embree-backed visibility for a ``scene`` (uses ``scene.instances[*].positions/triangles``
+    and ``scene.bounds()``). threads : worker threads tracing ray chunks (None: every core)."""
+
+    def __init__(self, scene, *, threads: int | None = None):
+        super().__init__(scene, threads)
+        from embreex import rtcore_scene as rtcs           # optional backend: fail late, loudly
+        from embreex.mesh_construction import TriangleMesh
+        self._scene = None
+        if self.triangles.shape[0]:
+            self._scene = rtcs.EmbreeScene()
+            verts = np.ascontiguousarray((self.triangles - self.centre).astype(np.float32))
+            TriangleMesh(self._scene, verts)
+            # Commit (BVH build) happens lazily on the first query; do it now, outside threads.
+            z = np.zeros((1, 3), np.float32)
+            self._scene.run(z, np.array([[0, 0, 1]], np.float32), dists=np.zeros(1, np.float32),
+                            query="OCCLUDED")
+
+    def _origins(self, o):
+        return np.ascontiguousarray(np.asarray(o, np.float64) - self.centre, dtype=np.float32)
+
+    def _occluded_block(self, o, d, t, out, s):
+        res = self._scene.run(self._origins(o), np.ascontiguousarray(d, dtype=np.float32),
+                              dists=np.array(t, dtype=np.float32, copy=True), query="OCCLUDED")
+        out[s] = res == 0                                    # embreex: 0 = occluded, -1 = clear
+
+    def _closest_block(self, o, d, out, s):
+        res = self._scene.run(self._origins(o), np.ascontiguousarray(d, dtype=np.float32),
+                              query="INTERSECT")
+        out[s] = res
+
+
+class BruteForceVisibility(_Visibility):
+    """Moller-Trumbore against every triangle, float64 numpy; same interface as Embree's."""
+
+    def __init__(self, scene, *, threads: int | None = None):
+        super().__init__(scene, threads if threads is not None else 1)
+        tri = self.triangles
+        self._v0 = tri[:, 0]
+        self._e1 = tri[:, 1] - tri[:, 0]
+        self._e2 = tri[:, 2] - tri[:, 0]
+
+    def _hits(self, o, d):
+        """(r, F) ray parameter t of each ray-triangle hit, inf where none."""
+        o = np.asarray(o, np.float64)[:, None, :]
+        d = np.asarray(d, np.float64)[:, None, :]
+        p = np.cross(d, self._e2[None])
+        det = np.einsum("rfc,fc->rf", p, self._e1)
+        ok = np.abs(det) > 1e-300
+        inv = np.divide(1.0, det, out=np.zeros_like(det), where=ok)
+        tv = o - self._v0[None]
+        u = np.einsum("rfc,rfc->rf", tv, p) * inv
+        q = np.cross(tv, self._e1[None])
+        v = np.einsum("rfc,rfc->rf", np.broadcast_to(d, q.shape), q) * inv
+        t = np.einsum("rfc,fc->rf", q, self._e2) * inv
+        hit = ok & (u >= 0.0) & (v >= 0.0) & (u + v <= 1.0) & (t >= 0.0)
+        return np.where(hit, t, np.inf)
+
+    def _blocks(self, n):
+        step = max(1, _BRUTE_PAIRS // max(1, self.triangles.shape[0]))
+        return range(0, n, step), step
+
+    def _occluded_block(self, o, d, t, out, s):
+        rng, step = self._blocks(o.shape[0])
+        res = np.zeros(o.shape[0], dtype=bool)
+        for i in rng:
+            th = self._hits(o[i:i + step], d[i:i + step])
+            res[i:i + step] = (th <= np.asarray(t[i:i + step], np.float64)[:, None]).any(axis=1)
+        out[s] = res
+
+    def _closest_block(self, o, d, out, s):
+        rng, step = self._blocks(o.shape[0])
+        res = np.full(o.shape[0], -1, dtype=np.int64)
+        for i in rng:
+            th = self._hits(o[i:i + step], d[i:i + step])
+            best = th.argmin(axis=1)
+            res[i:i + step] = np.where(np.isfinite(th[np.arange(th.shape[0]), best]), best, -1)
+        out[s] = res

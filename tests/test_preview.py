@@ -1,0 +1,100 @@
+"""PNG previews: valid files of the expected size, monotone tone mapping, informative lux map."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.image import imread
+
+from ies_bake.preview import tonemap, write_previews
+
+
+def _ramp(H=24, W=32, scale=100.0):
+    lux = np.tile(np.linspace(0.0, 1.0, W, dtype=np.float32) * scale, (H, 1))
+    rgb = np.repeat(lux[..., None], 3, axis=2)
+    cov = np.ones((H, W), np.float32)
+    cov[:, :3] = 0.0                                        # uncovered gutter on the left
+    return rgb, cov
+
+
+def test_files_exist_and_are_valid_pngs_of_expected_size(tmp_path):
+    rgb, cov = _ramp()
+    paths = write_previews(tmp_path / "out", "floor", rgb, cov)
+    assert [p.name for p in paths] == ["floor.png", "floor.lux.png"]
+    for p in paths:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    tm = imread(paths[0])
+    assert tm.shape[:2] == (24, 32)
+    lux = imread(paths[1])
+    assert lux.shape[:2] == (600, 800)
+    assert not [p for p in (tmp_path / "out").iterdir() if p.suffix == ".tmp"]
+
+
+def test_pyplot_is_never_imported(tmp_path):
+    code = ("import sys, numpy as np; from ies_bake.preview import write_previews; "
+            f"write_previews({str(tmp_path)!r}, 'p', np.ones((4, 4, 3)), np.ones((4, 4))); "
+            "assert 'matplotlib.pyplot' not in sys.modules, 'pyplot imported'")
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+
+
+def test_tonemap_is_monotone_and_uncovered_is_grey():
+    rgb, cov = _ramp()
+    out = tonemap(rgb, cov)
+    assert out.dtype == np.uint8
+    row = out[5, 3:, 0].astype(int)
+    assert np.all(np.diff(row) >= 0) and row[-1] > row[0]
+    assert np.all(out[:, :3] == 38)
+    # exposure: the 99th percentile of covered luminance maps to ~0.8 -> sRGB ~ 231
+    y = rgb[..., 0][cov > 0]
+    p99 = np.percentile(y, 99)
+    idx = np.argmin(np.abs(rgb[5, 3:, 0] - p99)) + 3
+    lin = 0.8
+    expect = 255 * (1.055 * lin ** (1 / 2.4) - 0.055)
+    assert abs(int(out[5, idx, 0]) - expect) <= 4
+    # brighter input texels are brighter within one image (same exposure)
+    two = np.ones((1, 2, 3), np.float32)
+    two[0, 1] *= 3
+    t2 = tonemap(two, np.ones((1, 2), np.float32))
+    assert np.all(t2[0, 1] > t2[0, 0])
+    # hue kept: a red texel stays red
+    red = tonemap(np.array([[[5.0, 0.0, 0.0], [1.0, 1.0, 1.0]]], np.float32), np.ones((1, 2)))
+    assert red[0, 0, 0] > 0 and red[0, 0, 1] == 0 and red[0, 0, 2] == 0
+
+
+def test_false_colour_differs_between_dark_and_bright(tmp_path):
+    rgb, cov = _ramp(scale=10.0)
+    dark = rgb.copy()
+    dark[:, 16:] = 1.0
+    write_previews(tmp_path, "a", rgb, cov)
+    write_previews(tmp_path, "b", dark, cov)
+    a, b = imread(tmp_path / "a.lux.png"), imread(tmp_path / "b.lux.png")
+    assert a.shape == b.shape
+    assert np.abs(a - b).mean() > 0.005
+
+
+def test_log_scale_for_high_dynamic_range_and_empty_maps(tmp_path):
+    H, W = 16, 16
+    lux = np.geomspace(0.01, 1e4, H * W, dtype=np.float32).reshape(H, W)
+    rgb = np.repeat(lux[..., None], 3, axis=2)
+    paths = write_previews(tmp_path, "hdr", rgb, np.ones((H, W), np.float32))
+    assert imread(paths[1]).shape[:2] == (600, 800)
+    # all-uncovered and all-zero lightmaps still render
+    write_previews(tmp_path, "empty", np.zeros((4, 4, 3), np.float32), np.zeros((4, 4), np.float32))
+    write_previews(tmp_path, "zero", np.zeros((4, 4, 3), np.float32), np.ones((4, 4), np.float32))
+    assert np.all(imread(tmp_path / "empty.png")[..., :3] == pytest.approx(38 / 255))
+
+
+def test_rejects_bad_input(tmp_path):
+    rgb, cov = _ramp()
+    with pytest.raises(ValueError):
+        write_previews(tmp_path, "x", rgb[..., 0], cov)
+    with pytest.raises(ValueError):
+        write_previews(tmp_path, "x", rgb, cov[:, :5])
+    with pytest.raises(ValueError):
+        write_previews(tmp_path, "../x", rgb, cov)

@@ -1,0 +1,234 @@
+"""Visibility: Embree conventions, Embree vs brute force, threads, buried-sample detection."""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from ies_bake.visibility import (BruteForceVisibility, EmbreeVisibility, hemisphere_directions,
+                                 offset_origins, scene_epsilon, scene_triangles)
+
+BACKENDS = [EmbreeVisibility, BruteForceVisibility]
+
+
+def make_scene(*meshes):
+    """meshes: (positions (n,3), triangles (m,3)) pairs -> a Scene stand-in."""
+    insts = [SimpleNamespace(positions=np.asarray(p, np.float32), triangles=np.asarray(t, np.uint32),
+                             normals=None, uvs=None, name=f"m{i}") for i, (p, t) in enumerate(meshes)]
+
+    def bounds():
+        allp = np.concatenate([np.asarray(i.positions, np.float64) for i in insts])
+        return allp.min(axis=0), allp.max(axis=0)
+    return SimpleNamespace(instances=insts, bounds=bounds)
+
+
+def quad(corner, e1, e2):
+    c, e1, e2 = (np.asarray(x, np.float64) for x in (corner, e1, e2))
+    return np.array([c, c + e1, c + e1 + e2, c + e2]), np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def box(lo, hi, inward=False):
+    """Closed axis-aligned box, 12 triangles, counter-clockwise seen from outside (or inside)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    v = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    # vertex index = 4*ix + 2*iy + iz
+    faces = [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]]
+    tri = []
+    for a, b, c, d in faces:
+        tri += [[a, b, c], [a, c, d]]
+    tri = np.array(tri)
+    # check orientation: face normals point away from the centre
+    ctr = v.mean(axis=0)
+    n = np.cross(v[tri[:, 1]] - v[tri[:, 0]], v[tri[:, 2]] - v[tri[:, 0]])
+    out = np.einsum("ij,ij->i", n, v[tri[:, 0]] - ctr) > 0
+    tri[~out] = tri[~out][:, [0, 2, 1]]
+    if inward:
+        tri = tri[:, [0, 2, 1]]
+    return v, tri
+
+
+def test_embreex_occluded_convention_is_zero_blocked_minus_one_clear():
+    from embreex import rtcore_scene as rtcs
+    from embreex.mesh_construction import TriangleMesh
+    s = rtcs.EmbreeScene()
+    TriangleMesh(s, np.array([[[-1, -1, 1], [1, -1, 1], [0, 1, 1]]], np.float32))
+    o = np.zeros((2, 3), np.float32)
+    d = np.array([[0, 0, 1], [0, 0, -1]], np.float32)
+    res = s.run(o, d, dists=np.array([5, 5], np.float32), query="OCCLUDED")
+    assert res.dtype == np.int32
+    assert res.tolist() == [0, -1]
+    # tnear is 0: a ray starting exactly on the surface reports a hit even pointing away
+    on = np.array([[0, 0, 1]], np.float32)
+    assert s.run(on, np.array([[0, 0, 1]], np.float32), dists=np.array([5], np.float32),
+                 query="OCCLUDED").tolist() == [0]
+
+
+@pytest.mark.parametrize("cls", BACKENDS)
+def test_wall_blocks_and_short_ray_is_clear(cls):
+    vis = cls(make_scene(quad([-1, -1, 1], [2, 0, 0], [0, 2, 0])))
+    o = np.zeros((5, 3), np.float32)
+    o[4] = [3, 0, 0]                                               # beside the wall
+    d = np.array([[0, 0, 1], [0, 0, 1], [0, 0, -1], [0, 0, 1], [0, 0, 1]], np.float32)
+    tfar = np.array([2.0, 0.999, 2.0, 1e30, 2.0], np.float32)
+    assert vis.occluded(o, d, tfar).tolist() == [True, False, False, True, False]
+    assert vis.rays_traced == 5
+    assert vis.closest(o[:3], d[:3]).tolist() in ([0, 0, -1], [1, 1, -1])
+
+
+def random_scene(rng, n_tri):
+    c = rng.uniform(-1, 1, (n_tri, 1, 3))
+    v = c + rng.normal(0, 0.35, (n_tri, 3, 3))
+    return make_scene((v.reshape(-1, 3), np.arange(3 * n_tri).reshape(-1, 3)))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_embree_matches_brute_force_on_random_rays(seed):
+    rng = np.random.default_rng(seed)
+    scene = random_scene(rng, 80)
+    emb, ref = EmbreeVisibility(scene), BruteForceVisibility(scene)
+    n = 3000
+    o = rng.uniform(-1.5, 1.5, (n, 3)).astype(np.float32)
+    d = rng.normal(size=(n, 3))
+    d = (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
+    tfar = rng.uniform(0.05, 3.0, n).astype(np.float32)
+    # distance of every hit along each ray (float64 reference), to drop borderline rays
+    th = np.concatenate([ref._hits(o[i:i + 500], d[i:i + 500]) for i in range(0, n, 500)])
+    near_end = (np.abs(th - tfar[:, None].astype(np.float64)) < 1e-4).any(axis=1)
+    a = emb.occluded(o, d, tfar)
+    b = ref.occluded(o, d, tfar)
+    assert 0.15 < b.mean() < 0.85                               # both outcomes well represented
+    assert np.array_equal(a[~near_end], b[~near_end])
+    # closest hit: same triangle unless two hits are nearly tied
+    srt = np.sort(th, axis=1)
+    tie = np.isfinite(srt[:, 1])
+    tie[tie] = srt[tie, 1] - srt[tie, 0] < 1e-4
+    ca, cb = emb.closest(o, d), ref.closest(o, d)
+    assert (cb >= 0).mean() > 0.2
+    assert np.array_equal(ca[~tie], cb[~tie])
+
+
+def test_thread_count_does_not_change_results():
+    rng = np.random.default_rng(7)
+    scene = random_scene(rng, 200)
+    n = 300_000                                                  # several chunks
+    o = rng.uniform(-1.5, 1.5, (n, 3)).astype(np.float32)
+    d = rng.normal(size=(n, 3)).astype(np.float32)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    tfar = rng.uniform(0.05, 3.0, n).astype(np.float32)
+    one = EmbreeVisibility(scene, threads=1)
+    four = EmbreeVisibility(scene, threads=4)
+    r1, r4 = one.occluded(o, d, tfar), four.occluded(o, d, tfar)
+    assert np.array_equal(r1, r4)
+    assert 0.05 < r1.mean() < 0.95
+    assert np.array_equal(one.closest(o[:100_000], d[:100_000]), four.closest(o[:100_000], d[:100_000]))
+    assert one.rays_traced == four.rays_traced == n + 100_000
+
+
+@pytest.mark.parametrize("cls", BACKENDS)
+def test_far_from_origin_scene_keeps_precision(cls):
+    # Near 1e5 m float32 steps are 1/128 m; geometry and rays on that grid, a few steps apart,
+    # must behave exactly as the same scene at the origin (the recentring shift is applied to
+    # the Embree vertices and to every query origin alike).
+    step = 1.0 / 128
+    for base in (np.array([1e5, -1e5, 65536.0]), np.zeros(3)):
+        p, t = quad(base + [4 * step, -0.5, -0.5], [0, 1, 0], [0, 0, 1])
+        q, u = quad(base + [-0.5, -0.5, -0.5], [0, 0, 1], [0, 1, 0])    # far wall for scale
+        vis = cls(make_scene((p, t), (q, u)))
+        o = np.repeat(base[None], 3, axis=0) + [step, 0.0, 0.0]
+        d = np.array([[1, 0, 0], [1, 0, 0], [-1, 0, 0]], np.float32)
+        res = vis.occluded(o.astype(np.float32), d, np.array([2.5 * step, 3.5 * step, 0.4], np.float32))
+        assert res.tolist() == [False, True, False]
+
+
+def test_scene_epsilon_and_offset_origins():
+    s = make_scene(quad([0, 0, 0], [3, 0, 0], [0, 4, 0]))
+    assert scene_epsilon(s) == pytest.approx(5e-4)
+    tiny = make_scene(quad([0, 0, 0], [1e-3, 0, 0], [0, 1e-3, 0]))
+    assert scene_epsilon(tiny) == 1e-5
+    p = np.array([[0, 0, 0], [1, 1, 1]], np.float32)
+    n = np.array([[0, 0, 1], [0, 0, 1]], np.float32)
+    assert np.allclose(offset_origins(p, n, None, 0.1), [[0, 0, 0.1], [1, 1, 1.1]])
+    d = np.array([[0, 0, -1], [1, 0, 0.2]], np.float32)
+    o = offset_origins(p, n, d, 0.1)
+    assert o.dtype == np.float32
+    assert np.allclose(o, [[0, 0, -0.1], [1, 1, 1.1]])
+
+
+def test_rejects_mismatched_lengths():
+    vis = EmbreeVisibility(make_scene(quad([0, 0, 1], [1, 0, 0], [0, 1, 0])))
+    o = np.zeros((4, 3), np.float32)
+    with pytest.raises(ValueError, match="tfar"):
+        vis.occluded(o, o + [0, 0, 1], np.ones(3, np.float32))
+    with pytest.raises(ValueError, match="directions"):
+        vis.occluded(o, np.zeros((3, 3), np.float32), np.ones(4, np.float32))
+    with pytest.raises(ValueError):
+        vis.inside(o, o, 0)
+
+
+def test_hemisphere_directions_are_unit_and_cover_the_hemisphere():
+    d = hemisphere_directions(64)
+    assert np.allclose(np.linalg.norm(d, axis=1), 1.0)
+    assert d[:, 2].min() > 0
+    assert np.allclose(d.mean(axis=0), [0, 0, 0.5], atol=0.03)     # uniform: mean z = 1/2
+
+
+@pytest.mark.parametrize("cls", BACKENDS)
+def test_inside_closed_box(cls):
+    v, t = box([0, 0, 0], [1, 2, 1])
+    vis = cls(make_scene((v, t)))
+    rng = np.random.default_rng(5)
+    n = 40
+    nrm = rng.normal(size=(n, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    inner = rng.uniform([0.1, 0.1, 0.1], [0.9, 1.9, 0.9], (n, 3))
+    assert vis.inside(inner, nrm, 16).all()
+    outer = rng.uniform([1.5, -1, -1], [3, 3, 2], (n, 3))
+    assert not vis.inside(outer, nrm, 16).any()
+    # samples on the outer faces, normal pointing out: not inside
+    tri = scene_triangles(make_scene((v, t)))
+    c = tri.mean(axis=1)
+    fn = vis.face_normals
+    assert not vis.inside(c, fn, 16).any()
+    assert not vis.inside(offset_origins(c, fn, None, 1e-3), fn, 16, offset=0.0).any()
+    # the same points with the normal pointing into the box are buried
+    assert vis.inside(c, -fn, 16).all()
+    # a room (faces pointing inward): its interior is not buried
+    room = cls(make_scene(box([0, 0, 0], [1, 2, 1], inward=True)))
+    assert not room.inside(inner, nrm, 16).any()
+    # no back face among the first half of the rays decides "not inside": the rest is never cast
+    assert room.rays_traced == n * 8
+
+
+@pytest.mark.parametrize("cls", BACKENDS)
+def test_floor_beside_a_one_sided_wall_showing_its_back_is_not_inside(cls):
+    """A wall (one quad) at x = 1 facing +x shows its back to the floor at x < 1. The wall fills at
+    most half the floor's hemisphere, so no floor point reaches a back-face majority."""
+    floor = quad([-5, -5, 0], [10, 0, 0], [0, 10, 0])
+    wall = quad([1, -5, 0], [0, 10, 0], [0, 0, 3])
+    vis = cls(make_scene(floor, wall))
+    assert np.allclose(vis.face_normals[-1], [1, 0, 0])
+    x = np.array([0.99, 0.9, 0.5, -2.0])
+    p = np.stack([x, np.zeros(4), np.zeros(4)], 1)
+    up = np.tile([0.0, 0.0, 1.0], (4, 1))
+    assert not vis.inside(p, up, 16).any()
+    # the same floor points in a closed box (every upward ray meets a back face) are inside
+    closed = cls(make_scene(floor, box([-3, -3, -0.5], [2, 3, 2])))
+    assert closed.inside(p, up, 16).all()
+
+
+@pytest.mark.parametrize("cls", BACKENDS)
+def test_inside_floor_under_a_box(cls):
+    floor = quad([-5, -5, 0], [10, 0, 0], [0, 10, 0])
+    cube = box([0, 0, 0], [1, 1, 1])
+    vis = cls(make_scene(floor, cube))
+    p = np.array([[0.5, 0.5, 0.0], [0.05, 0.9, 0.0], [3.0, 3.0, 0.0], [-0.2, 0.5, 0.0]])
+    up = np.tile([0.0, 0.0, 1.0], (4, 1))
+    assert vis.inside(p, up, 32).tolist() == [True, True, False, False]
+
+
+def test_inside_empty_scene_and_no_triangles():
+    vis = EmbreeVisibility(SimpleNamespace(instances=[], bounds=lambda: (np.zeros(3), np.zeros(3))))
+    o = np.zeros((3, 3), np.float32)
+    assert not vis.occluded(o, o + [0, 0, 1], np.ones(3, np.float32)).any()
+    assert not vis.inside(o, o + [0, 0, 1], 8).any()
