@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -26,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from . import __version__, atomic
 from .errors import BakeError
 from .settings import BakeSettings
 
@@ -308,15 +307,6 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
     return BakeResult(scene, settings, results, report)
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
 
 def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None) -> dict:
     """Write ``OUT/<instance>.exr`` (R, G, B lux, A coverage), previews, ``OUT/<scene>.baked.gltf``
@@ -364,6 +354,6 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None)
     rpath = out / "report.json"
     written["report"] = str(rpath)
     report["outputs"] = written
-    _atomic_write_text(rpath, json.dumps(report, indent=2))
+    atomic.write_text(rpath, json.dumps(report, indent=2))
     result.report = report
     return report

@@ -139,7 +139,7 @@ def _cmd_demo(args) -> int:
     if args.json:
         print(json.dumps(report, indent=2))
     else:
-        print(f"demo scene: {report['outputs']['scene']}")
+        print(f"demo scene: {report['outputs']['scene']} (profiles in {report['outputs']['profiles']}/)")
         _print_bake_summary(report, Path(args.output))
     return 0
 

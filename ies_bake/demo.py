@@ -15,7 +15,6 @@ pendant, three boxes. Every surface is one instance with its own lightmap (TEXCO
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -134,12 +133,21 @@ def build_demo_scene(path, *, profiles_dir=None) -> Path:
 
 def run_demo(out_dir, settings=None) -> dict:
     """Build the demo scene into ``out_dir``, bake it, write every output; returns the report
-    (with ``outputs.scene`` the .glb written)."""
+    (with ``outputs.scene`` the .glb written and ``outputs.profiles`` the folder of its profiles)."""
     from .bake import bake, write_outputs
     from .settings import BakeSettings
+
+    from .demo_profiles import DEMO_PROFILES, profile_dir
+    from . import atomic
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     scene_path = build_demo_scene(out / "demo_room.glb")
+    # the profiles beside the scene too, so `ies-bake ies info` can be tried on them
+    (out / "profiles").mkdir(exist_ok=True)
+    for name in DEMO_PROFILES:
+        atomic.write_bytes(out / "profiles" / name, (profile_dir() / name).read_bytes())
     result = bake(scene_path, settings or BakeSettings())
-    return write_outputs(result, out, scene_name="demo_room")
+    report = write_outputs(result, out, scene_name="demo_room")
+    report["outputs"]["profiles"] = str(out / "profiles")
+    return report

@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
+
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from . import atomic
 from .errors import BakeError
 
 PREFIX = "ies_bake:"
@@ -76,19 +77,9 @@ def write_exr(path, rgb, alpha=None, *, half: bool = False, attributes: dict | N
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     header.update(_encode_attributes(attributes or {}))
 
-    folder = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    os.close(fd)
-    try:
+    with atomic.replacing(path) as tmp:
         with OpenEXR.File(header, channels) as f:
-            f.write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+            f.write(str(tmp))
 
 
 def _encode_attributes(attributes: dict) -> dict:

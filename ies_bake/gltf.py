@@ -78,6 +78,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from . import atomic
 from .errors import GltfError
 
 GLB_MAGIC = b"glTF"
@@ -774,22 +775,6 @@ def scene_nodes(asset: GltfAsset) -> list[tuple[int, np.ndarray]]:
 # Writing
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
 
 def _json_default(v):
     if isinstance(v, np.generic):
@@ -1198,7 +1183,7 @@ class GltfBuilder:
         blob = bytes(self._blob)
         glb = path.suffix.lower() == ".glb"
         for fname, data in self._files.items():
-            atomic_write_bytes(path.parent / fname, data)
+            atomic.write_bytes(path.parent / fname, data)
         if blob:
             buf: dict[str, Any] = {"byteLength": len(blob)}
             if not glb:
@@ -1206,13 +1191,13 @@ class GltfBuilder:
                     buf["uri"] = "data:application/octet-stream;base64," + base64.b64encode(blob).decode("ascii")
                 else:
                     bin_name = path.stem + ".bin"
-                    atomic_write_bytes(path.parent / bin_name, blob)
+                    atomic.write_bytes(path.parent / bin_name, blob)
                     buf["uri"] = urllib.parse.quote(bin_name)
             doc["buffers"] = [buf]
         if glb:
-            atomic_write_bytes(path, pack_glb(doc, blob))
+            atomic.write_bytes(path, pack_glb(doc, blob))
         else:
-            atomic_write_bytes(path, dump_json(doc))
+            atomic.write_bytes(path, dump_json(doc))
 
 
 def _ies_bytes(profile_or_bytes) -> bytes:
@@ -1307,15 +1292,15 @@ def write_baked_gltf(asset: GltfAsset, out_path: str | os.PathLike, lightmaps: M
             if len(blob) <= embed_limit:
                 buf["uri"] = "data:application/octet-stream;base64," + base64.b64encode(bytes(blob)).decode("ascii")
             else:
-                atomic_write_bytes(out_dir / bin_name, bytes(blob))
+                atomic.write_bytes(out_dir / bin_name, bytes(blob))
                 buf["uri"] = urllib.parse.quote(bin_name)
         doc["buffers"] = [buf]
     else:
         doc.pop("buffers", None)
     if glb:
-        atomic_write_bytes(out_path, pack_glb(doc, bytes(blob)))
+        atomic.write_bytes(out_path, pack_glb(doc, bytes(blob)))
     else:
-        atomic_write_bytes(out_path, dump_json(doc))
+        atomic.write_bytes(out_path, dump_json(doc))
 
 
 class _ResourceCopier:
@@ -1357,7 +1342,7 @@ class _ResourceCopier:
         except OSError:
             same = False
         if not same:
-            atomic_write_bytes(dest, data)
+            atomic.write_bytes(dest, data)
         self.done[key] = new_uri
         return new_uri
 

@@ -20,11 +20,11 @@ from __future__ import annotations
 import math
 import os
 import re
-import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import atomic
 from .errors import IESParseError
 
 __all__ = [
@@ -41,7 +41,6 @@ __all__ = [
     "octahedral_from_direction",
     "direction_from_octahedral",
     "FILE_GENERATION_TYPES",
-    "write_bytes_atomic",
 ]
 
 VERSIONS = ("LM-63-1986", "LM-63-1991", "LM-63-1995", "LM-63-2002", "LM-63-2019")
@@ -1089,23 +1088,4 @@ def write_ies(profile: IESProfile, path, *, version: str = "LM-63-2002") -> None
     for row in np.asarray(p.candela, dtype=np.float64):
         lines += _wrap(row)
     text = "\r\n".join(lines) + "\r\n"
-    write_bytes_atomic(path, text.encode("utf-8"))
-
-
-def write_bytes_atomic(path, data: bytes) -> None:
-    """Write bytes to ``path`` via a temporary file in the same folder and os.replace."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    atomic.write_bytes(path, text.encode("utf-8"))

@@ -19,7 +19,8 @@ import os
 
 import numpy as np
 
-from .ies import FILE_GENERATION_TYPES, IESProfile, light_from_photometric, write_bytes_atomic
+from . import atomic
+from .ies import FILE_GENERATION_TYPES, IESProfile, light_from_photometric
 
 __all__ = ["describe", "format_text", "plot_polar", "polar_figure", "plane_curves", "beam_angles"]
 
@@ -215,7 +216,7 @@ def plot_polar(profile: IESProfile, out_png, *, title: str | None = None) -> str
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     out = os.fspath(out_png)
-    write_bytes_atomic(out, buf.getvalue())
+    atomic.write_bytes(out, buf.getvalue())
     return out
 
 

@@ -3,11 +3,14 @@ legend. Uses matplotlib's object API (``matplotlib.figure.Figure``), never pyplo
 state or GUI backend is touched."""
 from __future__ import annotations
 
+import io
 import os
-import tempfile
+
 from pathlib import Path
 
 import numpy as np
+
+from . import atomic
 
 # Rec. 709 / sRGB luminance weights: the photometric (Y) part of linear RGB irradiance, so that
 # white light gives Y = R = G = B = illuminance in lux.
@@ -47,17 +50,10 @@ def tonemap(rgb: np.ndarray, coverage: np.ndarray) -> np.ndarray:
 
 
 def _atomic(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    """Render with ``write(file)`` into memory, then write the bytes atomically."""
+    buf = io.BytesIO()
+    write(buf)
+    atomic.write_bytes(path, buf.getvalue())
 
 
 def write_previews(out_dir, name: str, rgb, coverage) -> list[Path]:

@@ -4,7 +4,7 @@ The CLI turns its arguments into exactly one :class:`BakeSettings`; the API take
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, asdict
+from dataclasses import asdict, dataclass
 
 from .errors import BakeError
 

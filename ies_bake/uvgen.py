@@ -108,7 +108,7 @@ def _load(path: Path, primitives) -> list[ChartedPrimitive] | None:
 
 
 def _store(path: Path, parts: list[ChartedPrimitive]) -> None:
-    from .gltf import atomic_write_bytes
+    from . import atomic
 
     arrays = {"count": np.array(len(parts))}
     for i, p in enumerate(parts):
@@ -116,7 +116,7 @@ def _store(path: Path, parts: list[ChartedPrimitive]) -> None:
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     try:
-        atomic_write_bytes(path, buf.getvalue())
+        atomic.write_bytes(path, buf.getvalue())
     except OSError:
         pass  # a read-only cache only costs the regeneration next time
 
