@@ -321,17 +321,15 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None)
     report = dict(result.report)
     written = {"scene": getattr(result.scene, "path", None), "exr": [], "previews": [], "gltf": None,
                "report": None}
-    lights_json = json.dumps(report["lights"])
-    settings_json = json.dumps(settings.to_dict())
     for r in result.instances:
         path = out / f"{r.name}.exr"
         write_exr(path, r.irradiance, r.coverage, half=settings.half, attributes={
-            "ies_bake:units": "lux (lm/m^2) per channel; A = texel coverage",
-            "ies_bake:version": __version__,
-            "ies_bake:instance": r.name,
-            "ies_bake:node": int(r.node),
-            "ies_bake:settings": settings_json,
-            "ies_bake:lights": lights_json,
+            "units": "lux (lm/m^2) per channel; A = texel coverage",
+            "version": __version__,
+            "instance": r.name,
+            "node": int(r.node),
+            "settings": settings.to_dict(),
+            "lights": report["lights"],
         })
         written["exr"].append(str(path))
     if settings.previews:

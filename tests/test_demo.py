@@ -78,6 +78,16 @@ def test_run_demo_writes_every_output(tmp_path):
     for inst in report["instances"]:
         assert (out / inst["exr"]).is_file()
         assert (out / f"{inst['name']}.png").is_file() and (out / f"{inst['name']}.lux.png").is_file()
+    from ies_bake.exr import read_exr
+
+    img = read_exr(out / "floor.exr")
+    assert img.attributes["units"].startswith("lux")
+    assert img.attributes["settings"]["samples"] == 1 and len(img.attributes["lights"]) == len(LUMINAIRES)
+    assert img.rgb.dtype == np.float32 and img.alpha is not None
+    assert 0.0 <= img.alpha.min() and img.alpha.max() == 1.0
+    floor = next(i for i in report["instances"] if i["name"] == "floor")
+    assert int((img.alpha > 0).sum()) == floor["texels_covered"]
+    assert img.rgb[img.alpha > 0].mean() == pytest.approx(floor["lux_mean"], rel=1e-5)
     baked = json.loads((out / "demo_room.baked.gltf").read_text())
     assert "IESBAKE_lightmap" in baked["extensionsUsed"]
     assert "IESBAKE_lightmap" not in baked.get("extensionsRequired", [])
