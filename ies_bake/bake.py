@@ -340,7 +340,7 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None)
     scene = result.scene
     asset = getattr(scene, "asset", None)
     if asset is not None:
-        from .gltf import write_baked_gltf
+        from .gltf_write import write_baked_gltf
 
         stem = scene_name or (Path(scene.path).stem if scene.path else "scene")
         gpath = out / f"{stem}.baked.gltf"

@@ -110,7 +110,7 @@ def room_meshes() -> list[shapes.MeshData]:
 def build_demo_scene(path, *, profiles_dir=None) -> Path:
     """Write the demo scene as .glb (or .gltf) with every profile embedded as a bufferView."""
     from .demo_profiles import profile_dir
-    from .gltf import GltfBuilder
+    from .gltf_write import GltfBuilder
 
     folder = Path(profiles_dir) if profiles_dir is not None else profile_dir()
     b = GltfBuilder(generator="ies_bake demo")

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from ies_bake.errors import GltfError
-from ies_bake.gltf import GltfBuilder, read_asset
+from ies_bake.gltf import read_asset
+from ies_bake.gltf_write import GltfBuilder
 from ies_bake.ies import isotropic_profile
 from ies_bake.scene import load_scene
 

@@ -10,8 +10,8 @@ import urllib.parse
 import numpy as np
 import pytest
 
-from ies_bake.gltf import (ARRAY_BUFFER, GltfBuilder, pack_glb, parse_asset, read_accessor, read_asset,
-                           scene_nodes)
+from ies_bake.gltf import ARRAY_BUFFER, parse_asset, read_accessor, read_asset, scene_nodes
+from ies_bake.gltf_write import GltfBuilder, pack_glb
 
 
 def _doc(buffers, views, accessors, **extra):

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 import ies_bake.uvgen as uvgen
-from ies_bake.gltf import (ARRAY_BUFFER, LIGHTMAP_EXTENSION, GltfBuilder, read_accessor, read_asset,
-                           write_baked_gltf)
+from ies_bake.gltf import ARRAY_BUFFER, LIGHTMAP_EXTENSION, read_accessor, read_asset
+from ies_bake.gltf_write import GltfBuilder, write_baked_gltf
 from ies_bake.ies import isotropic_profile, make_profile, write_ies
 from ies_bake.scene import load_scene
 

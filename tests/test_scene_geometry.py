@@ -9,7 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from ies_bake.gltf import ARRAY_BUFFER, GltfBuilder
+from ies_bake.gltf import ARRAY_BUFFER
+from ies_bake.gltf_write import GltfBuilder
 from ies_bake.scene import load_scene, safe_name, vertex_normals
 
 S = 2 ** -0.5

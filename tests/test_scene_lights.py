@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import ies_bake.scene as scene_mod
-from ies_bake.gltf import GltfBuilder
+from ies_bake.gltf_write import GltfBuilder
 from ies_bake.ies import isotropic_profile, make_profile, write_ies
 from ies_bake.scene import light_rotation, load_scene, spot_profile
 

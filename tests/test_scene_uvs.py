@@ -7,7 +7,7 @@ import pytest
 
 import ies_bake.uvgen as uvgen
 from ies_bake.errors import BakeError, GltfError
-from ies_bake.gltf import GltfBuilder
+from ies_bake.gltf_write import GltfBuilder
 from ies_bake.scene import load_scene
 
 BOX_P = np.array([[x, y, z] for x in (0, 1) for y in (0, 2) for z in (0, 3)], np.float32)
