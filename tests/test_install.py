@@ -55,5 +55,20 @@ def test_wheel_install_runs_demo_from_another_folder(tmp_path):
     stats = {i["name"]: i for i in report["instances"]}
     for inst in report["instances"]:
         assert (out / inst["exr"]).stat().st_size > 1000
-    assert stats["floor"]["lux_mean"] > 20
-    assert stats["wall_east"]["lux_mean"] > stats["wall_west"]["lux_mean"]
+    assert stats["floor"]["lux_mean"] > 20                                   # a lit floor
+    walls = {n: s["lux_mean"] for n, s in stats.items() if n.startswith("wall_")}
+    assert max(walls, key=walls.get) == "wall_east"                        # the washed wall
+    # the floor under the table, read back from the EXR with the installed package
+    probe = (
+        "import numpy as np, ies_bake\n"
+        "from ies_bake.demo import TABLE_CENTER\n"
+        "sc = ies_bake.load_scene('out/demo_room.glb')\n"
+        "f = next(i for i in sc.instances if i.name == 'floor')\n"
+        "A = np.c_[f.positions[:, [0, 2]], np.ones(len(f.positions))]\n"
+        "coef = np.linalg.lstsq(A, f.uvs.astype(float), rcond=None)[0]\n"
+        "u, v = np.array([TABLE_CENTER[0], TABLE_CENTER[2], 1.0]) @ coef\n"
+        "img = ies_bake.read_exr('out/floor.exr').rgb\n"
+        "print(img[int(v * img.shape[0]), int(u * img.shape[1])].mean())\n")
+    r = subprocess.run([py, "-c", probe], capture_output=True, text=True, cwd=work, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert float(r.stdout) < 0.3 * stats["floor"]["lux_mean"]               # the table's shadow

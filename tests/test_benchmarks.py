@@ -1,0 +1,243 @@
+"""The benchmark harness in its smallest mode (``--smoke``): the JSON schema, and that every
+reported figure is consistent with the others (ratios are quotients of the reported rates, the
+recorded rays are the rays the bake reports, tile size does not change the work). Never speed:
+these machines are shared and noisy."""
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import io
+import json
+import math
+import statistics
+import sys
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _load(name: str, path: Path):
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+bench = _load("ies_bake_benchmark_run", REPO / "benchmarks" / "run.py")
+scenes = bench.scenes
+SMOKE = bench.MODES["smoke"]
+
+
+def close(a, b, rel=1e-12):
+    return math.isclose(a, b, rel_tol=rel, abs_tol=0.0)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    paths = {"json": out / "b.json", "png": out / "b.png", "md": out / "b.md"}
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        res = bench.main(["--smoke", "--json", str(paths["json"]), "--plot", str(paths["png"]),
+                          "--markdown", str(paths["md"])])
+    return res, paths, stdout.getvalue()
+
+
+def test_json_file_holds_the_result(run):
+    res, paths, _ = run
+    on_disk = json.loads(paths["json"].read_text())
+    assert on_disk == json.loads(json.dumps(res, default=bench._json_default))
+    assert on_disk["schema_version"] == bench.SCHEMA_VERSION
+    for key in ("provenance", "shadow", "inside", "end_to_end", "kernel", "build", "demo", "scaling", "summary"):
+        assert key in on_disk, key
+
+
+def test_provenance_names_the_machine(run):
+    import numpy
+    import pyopencl
+
+    prov = run[0]["provenance"]
+    assert prov["mode"] == "smoke"
+    assert isinstance(prov["cpu_model"], str) and prov["cpu_model"]
+    assert prov["cores_available"] >= 1 and prov["cpu_count"] >= prov["cores_available"]
+    assert prov["python"].endswith(".".join(map(str, sys.version_info[:2])) + "." + str(sys.version_info[2]))
+    for key in ("platform", "device", "driver"):
+        assert isinstance(prov["opencl"][key], str) and prov["opencl"][key]
+    assert prov["packages"]["numpy"] == numpy.__version__
+    assert prov["packages"]["pyopencl"] == pyopencl.VERSION_TEXT
+    datetime.fromisoformat(prov["date_utc"])
+    assert prov["git_commit"] is None or (len(prov["git_commit"]) == 40
+                                          and all(c in "0123456789abcdef" for c in prov["git_commit"]))
+    assert prov["harness_seconds"] > 0
+
+
+def test_shadow_rates_are_quotients_of_the_recorded_rays(run):
+    res = run[0]
+    sh, e2e = res["shadow"], res["end_to_end"]
+    raw = sh["raw_embree"]
+    # the rays traced raw are exactly the rays the bake traced: same count, same answers
+    assert sh["rays"] == e2e["rays"] == raw["rays"] > 0
+    assert raw["mismatched_vs_bake"] == 0
+    assert 0 < raw["occluded"] < raw["rays"]
+    assert e2e["rays"] == e2e["pairs"] - e2e["pairs_culled"]
+    assert raw["threads"] == sh["scene"]["threads"] >= 1
+    assert close(raw["seconds"], statistics.median(raw["seconds_repeats"]))
+    assert close(raw["rays_per_second"], raw["rays"] / raw["seconds"])
+    assert close(raw["single_thread_rays_per_second"], raw["rays"] / raw["single_thread_seconds"])
+    assert close(sh["bake_shadow_seconds"], statistics.median(sh["bake_shadow_seconds_repeats"]))
+    # one repeat in smoke: the shadow stage is exactly the sum of its stage times
+    assert close(sh["bake_shadow_seconds"], sum(sh["bake_shadow_stages"][k] for k in bench.SHADOW_STAGES))
+    assert close(sh["bake_shadow_rays_per_second"], sh["rays"] / sh["bake_shadow_seconds"])
+    assert close(sh["shadow_vs_embree_ratio"], sh["bake_shadow_rays_per_second"] / raw["rays_per_second"])
+    assert close(sh["bake_trace_only_rays_per_second"], sh["rays"] / e2e["stages"]["trace"])
+    assert res["summary"]["shadow_vs_embree_ratio"] == sh["shadow_vs_embree_ratio"]
+
+
+def test_inside_rays_recorded_and_retraced(run):
+    ins, e2e = run[0]["inside"], run[0]["end_to_end"]
+    assert ins["rays"] == e2e["inside_rays"] > 0
+    assert ins["mismatched_vs_bake"] == 0
+    # two-pass inside test: at least ceil(n/2) rays per sample, at most n
+    n = bench.bake_settings().inside_rays
+    assert e2e["samples"] * ((n + 1) // 2) <= ins["rays"] <= e2e["samples"] * n
+    assert close(ins["inside_vs_embree_ratio"], ins["raw_intersect_seconds"] / ins["bake_inside_seconds"])
+    assert close(ins["bake_inside_rays_per_second"], ins["rays"] / e2e["stages"]["inside"])
+
+
+def test_end_to_end_rates(run):
+    res = run[0]
+    e2e, raw = res["end_to_end"], res["shadow"]["raw_embree"]
+    sc = e2e["scene"]
+    assert sc["lights"] == SMOKE.shadow_lights and sc["resolution"] == SMOKE.shadow_resolution
+    assert e2e["pairs"] == sc["lights"] * e2e["samples"]            # every light emits
+    assert 0 < e2e["samples"] <= sc["resolution"] ** 2 * sc["samples_per_texel"]
+    assert close(e2e["pairs_per_second"], e2e["pairs"] / e2e["seconds_total"])
+    assert close(e2e["samples_per_second"], e2e["samples"] / e2e["seconds_total"])
+    assert close(e2e["end_to_end_vs_embree_ratio"], e2e["pairs_per_second"] / raw["rays_per_second"])
+    stages = e2e["stages"]
+    assert set(stages) == set(bench.STAGES)
+    assert all(v >= 0 for v in stages.values())
+    assert sum(stages.values()) <= e2e["seconds_total"] * (1 + 1e-9)   # one repeat: parts of the total
+    assert e2e["kernel_seconds"]["contribution"] > 0
+
+
+def test_kernel_against_numpy(run):
+    k = run[0]["kernel"]
+    assert (k["samples"], k["lights"]) == (SMOKE.kernel_samples, SMOKE.kernel_lights)
+    assert k["pairs"] == k["samples"] * k["lights"]
+    # both backends received the same inputs: the kernel is the numpy twin within float32 rounding
+    assert k["peak_lux"] > 0 and k["max_abs_diff_over_peak"] < 1e-3
+    assert close(k["kernel_seconds"], statistics.median(k["kernel_seconds_repeats"]))
+    assert close(k["numpy_seconds"], statistics.median(k["numpy_seconds_repeats"]))
+    assert close(k["kernel_vs_numpy_speedup"], k["numpy_seconds"] / k["kernel_seconds"])
+    assert close(k["kernel_pairs_per_second"], k["pairs"] / k["kernel_seconds"])
+    assert k["kernel_call_wall_seconds"] > 0
+
+
+def test_build_probe_sums(run):
+    b = run[0]["build"]
+    for entry in b["cold"] + b["cached"]:
+        assert close(entry["build_seconds"], entry["program_build_seconds"] + sum(entry["first_launch_seconds"].values()))
+        assert set(entry["first_launch_seconds"]) == {"contribution", "shadow_rays", "accumulate"}
+        assert entry["process_seconds"] > entry["build_seconds"]
+    assert close(b["cold_seconds"], statistics.median(e["build_seconds"] for e in b["cold"]))
+    assert close(b["cached_seconds"], statistics.median(e["build_seconds"] for e in b["cached"]))
+    assert run[0]["summary"]["kernel_build_cold_seconds"] == b["cold_seconds"]
+
+
+def test_demo_culling(run):
+    d, s = run[0]["demo"], run[0]["summary"]
+    c = d["culling"]
+    assert c["pairs_culled"] > 0                       # the demo has back-facing texel-light pairs
+    assert c["rays"] == c["pairs"] - c["pairs_culled"]
+    assert close(c["culled_fraction"], c["pairs_culled"] / c["pairs"])
+    assert s["rays_saved_by_culling"] == c["pairs_culled"]
+    assert s["rays_saved_by_culling_fraction"] == c["culled_fraction"]
+    assert len(d["cold"]) == len(d["warm"]) == SMOKE.demo_repeats
+    for r in d["cold"] + d["warm"]:
+        assert r["wall_seconds"] > r["stages"]["total"] > 0          # the process does the bake and more
+    assert close(s["demo_cold_seconds"], statistics.median(r["wall_seconds"] for r in d["cold"]))
+    assert close(s["demo_warm_seconds"], statistics.median(r["wall_seconds"] for r in d["warm"]))
+    assert d["command"][-3:] == ["demo", "-o", "OUT"]
+
+
+def test_scaling_points(run):
+    sc = run[0]["scaling"]
+    assert set(sc) == set(SMOKE.scaling)
+    for curve, (param, values, fixed) in SMOKE.scaling.items():
+        pts = sc[curve]["points"]
+        assert [p["x"] for p in pts] == values
+        for p in pts:
+            assert "error" not in p, p.get("error")
+            assert p["settings"][param] == p["x"]
+            assert all(p["settings"][k] == v for k, v in fixed.items())
+            assert p["seconds"] > 0 and p["process_seconds"] > p["seconds"]
+            assert p["peak_rss_mib"] >= p["peak_rss_before_bake_mib"] > 0
+            assert p["pairs"] == p["settings"]["lights"] * p["samples"]
+            assert p["rays"] == p["pairs"] - p["pairs_culled"]
+    tiles = sc["tile_size"]["points"]
+    # results never depend on the tile size: the same work at every tile size
+    assert len({(p["pairs"], p["pairs_culled"], p["rays"], p["inside_rays"]) for p in tiles}) == 1
+    assert tiles[0]["tiles"] >= tiles[-1]["tiles"]
+    sizes = sc["lightmap_size"]["points"]
+    assert all(p["samples"] <= p["x"] ** 2 for p in sizes)
+    assert sizes[0]["samples"] < sizes[-1]["samples"]
+    tris = sc["triangles"]["points"]
+    assert all(abs(p["triangles_actual"] - p["x"]) <= 0.05 * p["x"] for p in tris)
+
+
+def test_summary_targets(run):
+    s = run[0]["summary"]
+    assert set(s["targets"]) == set(bench.TARGETS)
+    for name, t in s["targets"].items():
+        op, target, _ = bench.TARGETS[name]
+        assert (t["op"], t["target"]) == (op, target)
+        assert t["measured"] == s[name]
+        if t["measured"] is None:
+            assert t["met"] is None
+        else:
+            assert t["met"] == (t["measured"] >= target if op == ">=" else t["measured"] < target)
+    assert s["peak_rss_4096_32_mib"] is None      # smoke has no 4096^2 point
+    assert close(s["end_to_end_vs_embree_ratio"], s["pairs_per_second"] / s["raw_embree_rays_per_second"])
+
+
+def test_plot_markdown_and_table(run):
+    res, paths, stdout = run
+    assert paths["png"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    md = paths["md"].read_text()
+    assert "| figure | measured | target | met |" in md
+    assert res["provenance"]["cpu_model"] in md
+    for _, label, _ in bench.SUMMARY_ROWS:
+        assert f"| {label} |" in md
+        assert label in stdout
+    assert f"{res['end_to_end']['pairs']:,} pairs" in md
+
+
+def test_recording_restores_the_visibility_class(run):
+    from ies_bake import visibility
+
+    assert "closest" not in visibility.EmbreeVisibility.__dict__
+    assert "occluded" not in visibility.EmbreeVisibility.__dict__
+    assert visibility.EmbreeVisibility.occluded is visibility._Visibility.occluded
+
+
+def test_benchmark_scene_shape():
+    for target in (1_000, 10_000, 100_000):
+        mesh = scenes.room_mesh(target)
+        assert abs(mesh.triangle_count - target) <= 0.05 * target
+        assert mesh.uv1.min() >= 0 and mesh.uv1.max() <= 1
+    lights = scenes.room_lights(10)
+    lo = np.array([-scenes.ROOM[0] / 2, 0, -scenes.ROOM[2] / 2])
+    hi = np.array([scenes.ROOM[0] / 2, scenes.ROOM[1], scenes.ROOM[2] / 2])
+    for l in lights:
+        m = l.world_from_light
+        np.testing.assert_allclose(m @ m.T, np.eye(3), atol=1e-12)
+        assert np.isclose(np.linalg.det(m), 1.0)
+        np.testing.assert_allclose(m @ [0, 0, -1], [0, -1, 0], atol=1e-12)   # photometric nadir points down
+        assert np.all(l.position > lo) and np.all(l.position < hi)
+    assert len({tuple(l.position) for l in lights}) == 10
