@@ -203,6 +203,11 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
     except ImportError:  # progress is a nicety; the bake does not depend on it
         bar = None
 
+    # Host buffers reused by every tile: fresh multi-megabyte arrays cost a page fault per 4 KiB.
+    contrib_buf = np.empty(L * tile_limit, np.float32)
+    ray_bufs = (np.empty(RAY_BATCH * 3, np.float32), np.empty(RAY_BATCH * 3, np.float32),
+                np.empty(RAY_BATCH, np.float32))
+
     results = []
     for inst, (W, H) in zip(scene.instances, sizes):
         img = np.zeros((H * W, 3), np.float32)
@@ -230,7 +235,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
                 n_invalid += int(k - valid.sum())
                 with stages("contribution"):
                     backend.load_samples(pos, nrm, geo)
-                    contrib = backend.contribution()
+                    contrib = backend.contribution(out=contrib_buf)
                 with stages("cull"):
                     if not valid.all():
                         contrib[:, ~valid] = 0.0
@@ -242,7 +247,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
                     for c0 in range(0, pairs.shape[0], RAY_BATCH):
                         batch = pairs[c0:c0 + RAY_BATCH]
                         with stages("shadow_rays"):
-                            org, dirs, tfar = backend.shadow_rays(batch, eps)
+                            org, dirs, tfar = backend.shadow_rays(batch, eps, out=ray_bufs)
                         with stages("trace"):
                             occ = vis.occluded(org, dirs, tfar)
                         flat[batch[occ]] = 0.0

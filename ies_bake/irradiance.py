@@ -108,33 +108,35 @@ class OpenCLBackend:
         """positions, normals, geo_normals : (k, 3) float32, metres / unit, world."""
         r = self.runner
         self._k = int(positions.shape[0])
-        self._pos = r.to_device(_f4(positions))
-        self._nrm = r.to_device(_f4(normals))
-        self._geo = r.to_device(_f4(geo_normals))
+        self._pos = r.upload("pos", _f4(positions))
+        self._nrm = r.upload("nrm", _f4(normals))
+        self._geo = r.upload("geo", _f4(geo_normals))
 
-    def contribution(self) -> np.ndarray:
-        """(L, k) float32 lux per unit multiplier, unshadowed, for the loaded samples."""
+    def contribution(self, out: np.ndarray | None = None) -> np.ndarray:
+        """(L, k) float32 lux per unit multiplier, unshadowed, for the loaded samples. ``out``: an
+        optional C-contiguous float32 array of at least L * k elements to fill (a view is returned)."""
         r, k, L = self.runner, self._k, self.pack.count
-        out = np.empty((L, k), np.float32)
+        res = _out_view(out, (L, k))
         if L == 0 or k == 0:
-            return out
-        buf = r.empty(out.nbytes)
+            return res
+        buf = r.scratch("contrib", res.nbytes)
         r.launch("contribution", k, np.int32(k), np.int32(L), self._pos, self._nrm,
                  self._light_pos, self._light_rot, self._light_grid, self._grids, buf, rows=L)
-        return r.read(buf, out)
+        return r.read(buf, res)
 
-    def shadow_rays(self, pairs: np.ndarray, eps: float):
+    def shadow_rays(self, pairs: np.ndarray, eps: float, out=None):
         """pairs : (n,) int32 light-major codes light * k + sample. Returns origins (n, 3), unit
-        directions (n, 3) and tfar (n,), float32, world metres."""
+        directions (n, 3) and tfar (n,), float32, world metres. ``out``: optional (origins,
+        directions, tfar) arrays with room for n rays, filled and returned as views."""
         r, n = self.runner, int(pairs.shape[0])
-        org = np.empty((n, 3), np.float32)
-        dirs = np.empty((n, 3), np.float32)
-        tfar = np.empty(n, np.float32)
+        org = _out_view(None if out is None else out[0], (n, 3))
+        dirs = _out_view(None if out is None else out[1], (n, 3))
+        tfar = _out_view(None if out is None else out[2], (n,))
         if n == 0:
             return org, dirs, tfar
-        b_org, b_dir, b_t = r.empty(org.nbytes), r.empty(dirs.nbytes), r.empty(tfar.nbytes)
+        b_org, b_dir, b_t = r.scratch("org", org.nbytes), r.scratch("dir", dirs.nbytes), r.scratch("tfar", tfar.nbytes)
         r.launch("shadow_rays", n, np.int32(n), np.int32(self._k), np.float32(eps),
-                 r.to_device(pairs.astype(np.int32, copy=False)), self._pos, self._geo,
+                 r.upload("pairs", pairs.astype(np.int32, copy=False)), self._pos, self._geo,
                  self._light_pos, b_org, b_dir, b_t)
         return r.read(b_org, org), r.read(b_dir, dirs), r.read(b_t, tfar)
 
@@ -146,11 +148,21 @@ class OpenCLBackend:
         out = np.empty((t, 4), np.float32)
         if t <= 0:
             return out
-        buf = r.empty(out.nbytes)
+        buf = r.scratch("texels", out.nbytes)
         r.launch("accumulate", t, np.int32(t), np.int32(self._k), np.int32(self.pack.count),
-                 r.to_device(start.astype(np.int32, copy=False)),
-                 r.to_device(valid.astype(np.uint8)), r.to_device(contrib), self._rgb, buf)
+                 r.upload("start", start.astype(np.int32, copy=False)),
+                 r.upload("valid", valid.astype(np.uint8)), r.upload("contrib_in", contrib), self._rgb, buf)
         return r.read(buf, out)
+
+
+def _out_view(out: np.ndarray | None, shape: tuple) -> np.ndarray:
+    """A C-contiguous float32 array of ``shape``: a view of ``out``'s first elements, or new."""
+    size = int(np.prod(shape))
+    if out is None:
+        return np.empty(shape, np.float32)
+    if out.dtype != np.float32 or not out.flags.c_contiguous or out.size < size:
+        raise ValueError(f"out must be C-contiguous float32 with >= {size} elements")
+    return out.reshape(-1)[:size].reshape(shape)
 
 
 def make_backend(pack: LightsPack, device: str = "auto"):

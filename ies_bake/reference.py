@@ -31,9 +31,12 @@ class NumpyBackend:
         self._geo = np.asarray(geo_normals, np.float64)
         self._k = self._pos.shape[0]
 
-    def contribution(self) -> np.ndarray:
+    def contribution(self, out=None) -> np.ndarray:
+        from .irradiance import _out_view
+
         pack, p, n = self.pack, self._pos, self._nrm
-        out = np.zeros((pack.count, self._k), np.float32)
+        out = _out_view(out, (pack.count, self._k))
+        out[...] = 0.0
         for l in range(pack.count):
             d = pack.position[l, :3].astype(np.float64) - p
             r2 = np.einsum("ij,ij->i", d, d)
@@ -50,7 +53,7 @@ class NumpyBackend:
             out[l, ok] = cand * cosn[ok] / r2[ok]
         return out
 
-    def shadow_rays(self, pairs, eps):
+    def shadow_rays(self, pairs, eps, out=None):
         pairs = np.asarray(pairs, np.int64)
         light, sample = np.divmod(pairs, self._k)
         p = self._pos[sample]
@@ -61,8 +64,15 @@ class NumpyBackend:
         d = x - o
         length = np.linalg.norm(d, axis=1)
         u = d / np.where(length > 0, length, 1.0)[:, None]
-        return (o.astype(np.float32), u.astype(np.float32),
-                np.maximum(length - eps, 0.0).astype(np.float32))
+        rays = (o.astype(np.float32), u.astype(np.float32), np.maximum(length - eps, 0.0).astype(np.float32))
+        if out is None:
+            return rays
+        from .irradiance import _out_view
+
+        views = tuple(_out_view(buf, r.shape) for buf, r in zip(out, rays))
+        for v, r in zip(views, rays):
+            v[...] = r
+        return views
 
     def accumulate(self, start, valid, contrib):
         start = np.asarray(start, np.int64)

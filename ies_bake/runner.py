@@ -132,6 +132,7 @@ class Runner:
             self.context, properties=cl.command_queue_properties.PROFILING_ENABLE
         )
         self.times = KernelTimes()
+        self._scratch: dict[str, object] = {}
         t0 = time.perf_counter()
         options = [f"-DLOCAL_SIZE={LOCAL_SIZE}", "-cl-mad-enable", "-cl-no-signed-zeros"]
         try:
@@ -168,6 +169,24 @@ class Runner:
     def read(self, buf, out: np.ndarray) -> np.ndarray:
         self.cl.enqueue_copy(self.queue, out, buf)
         return out
+
+    def scratch(self, name: str, nbytes: int):
+        """A device buffer of at least ``nbytes`` kept for reuse under ``name``: fresh buffers cost
+        page faults on first touch, which for per-tile outputs was a third of the kernel time."""
+        buf = self._scratch.get(name)
+        if buf is None or buf.size < nbytes:
+            size = max(int(nbytes * 1.25), 4)
+            buf = self.cl.Buffer(self.context, self.cl.mem_flags.READ_WRITE, size=size)
+            self._scratch[name] = buf
+        return buf
+
+    def upload(self, name: str, array: np.ndarray):
+        """Copy ``array`` into the scratch buffer ``name``; returns the buffer."""
+        array = np.ascontiguousarray(array)
+        buf = self.scratch(name, array.nbytes)
+        if array.nbytes:
+            self.cl.enqueue_copy(self.queue, buf, array)
+        return buf
 
     # -- launches ------------------------------------------------------------------------------
     def launch(self, name: str, n_items: int, *args, rows: int = 1) -> None:
