@@ -152,7 +152,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
     """
     from .dilate import dilate
     from .irradiance import make_backend, pack_lights
-    from .raster import rasterize
+    from .raster import Rasterizer
     from .scene import Scene, load_scene
 
     settings = settings or BakeSettings()
@@ -214,10 +214,12 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
         cov = np.zeros(H * W, np.float32)
         n_samples = n_invalid = n_overlap = 0
         band = max(1, settings.tile_size // max(1, W * S * S))
+        with stages("rasterise"):
+            raster = Rasterizer(inst, W, H, S)
         for r0 in range(0, H, band):
             r1 = min(H, r0 + band)
             with stages("rasterise"):
-                tex = rasterize(inst, W, H, S, rows=(r0, r1))
+                tex = raster.rows(r0, r1)
             n_overlap += int(tex.overlap_samples)
             for a, b in _tiles(tex.pixel, tile_limit):
                 totals["tiles"] += 1
@@ -247,9 +249,9 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
                     for c0 in range(0, pairs.shape[0], RAY_BATCH):
                         batch = pairs[c0:c0 + RAY_BATCH]
                         with stages("shadow_rays"):
-                            org, dirs, tfar = backend.shadow_rays(batch, eps, out=ray_bufs)
+                            org, dirs, tfar = backend.shadow_rays(batch, eps, out=ray_bufs, shift=vis.centre)
                         with stages("trace"):
-                            occ = vis.occluded(org, dirs, tfar)
+                            occ = vis.occluded_shifted(org, dirs, tfar)
                         flat[batch[occ]] = 0.0
                         totals["rays"] += batch.shape[0]
                 with stages("accumulate"):

@@ -124,10 +124,11 @@ class OpenCLBackend:
                  self._light_pos, self._light_rot, self._light_grid, self._grids, buf, rows=L)
         return r.read(buf, res)
 
-    def shadow_rays(self, pairs: np.ndarray, eps: float, out=None):
+    def shadow_rays(self, pairs: np.ndarray, eps: float, out=None, shift=None):
         """pairs : (n,) int32 light-major codes light * k + sample. Returns origins (n, 3), unit
-        directions (n, 3) and tfar (n,), float32, world metres. ``out``: optional (origins,
-        directions, tfar) arrays with room for n rays, filled and returned as views."""
+        directions (n, 3) and tfar (n,), float32, metres, world (origins minus ``shift`` (3,) when
+        given). ``out``: optional (origins, directions, tfar) arrays with room for n rays, filled
+        and returned as views."""
         r, n = self.runner, int(pairs.shape[0])
         org = _out_view(None if out is None else out[0], (n, 3))
         dirs = _out_view(None if out is None else out[1], (n, 3))
@@ -135,7 +136,10 @@ class OpenCLBackend:
         if n == 0:
             return org, dirs, tfar
         b_org, b_dir, b_t = r.scratch("org", org.nbytes), r.scratch("dir", dirs.nbytes), r.scratch("tfar", tfar.nbytes)
-        r.launch("shadow_rays", n, np.int32(n), np.int32(self._k), np.float32(eps),
+        sh = np.zeros(4, np.float32)
+        if shift is not None:
+            sh[:3] = shift
+        r.launch("shadow_rays", n, np.int32(n), np.int32(self._k), np.float32(eps), sh,
                  r.upload("pairs", pairs.astype(np.int32, copy=False)), self._pos, self._geo,
                  self._light_pos, b_org, b_dir, b_t)
         return r.read(b_org, org), r.read(b_dir, dirs), r.read(b_t, tfar)

@@ -18,7 +18,7 @@ _LUMA = np.array([0.2126, 0.7152, 0.0722])
 # Reinhard x / (1 + x) maps x = 4 to 0.8: the 99th percentile of covered luminance lands there.
 _KEY = 4.0
 _UNCOVERED_GREY = 38                   # 8-bit sRGB value of texels no chart covers
-_LUX_FIG_INCHES = (8.0, 6.0)           # false-colour figure size at _LUX_DPI -> 800 x 600 px
+_LUX_FIG_INCHES = (6.4, 4.8)           # false-colour figure size at _LUX_DPI -> 640 x 480 px
 _LUX_DPI = 100
 _LUX_MAX_TEXELS = 1024                 # false-colour map subsampled to at most this per side
 _LOG_RANGE = 100.0                     # max / 5th percentile above which the scale is logarithmic
@@ -109,8 +109,9 @@ def write_previews(out_dir, name: str, rgb, coverage) -> list[Path]:
     ax = fig.add_subplot()
     im = ax.imshow(shown, cmap=cmap, norm=norm, interpolation="nearest",
                    extent=(0, lux.shape[1], lux.shape[0], 0))
-    ax.set_xlabel("texel column")
-    ax.set_ylabel("texel row")
+    # no tick labels on the image: the legend and the title carry the numbers, and axis text was
+    # most of the drawing time (previews of a 10-instance scene took longer than its bake)
+    ax.set_axis_off()
     ax.set_title(f"{name}: min {lo:.4g} / mean {mean:.4g} / max {hi:.4g} lx ({scale} scale)",
                  fontsize=10)
     fig.colorbar(im, ax=ax, label="illuminance [lx]")

@@ -208,6 +208,86 @@ def _prepare(instance, width: int, height: int, S: int) -> _Prepared:
 # public entry point
 
 
+class Rasterizer:
+    """One instance prepared for a ``height`` x ``width`` lightmap with ``samples`` x ``samples``
+    sub-samples per texel: the per-triangle setup (snapping, edge functions, face normals, ranges)
+    is done once, and :meth:`rows` rasterises any band of texel rows from it. The bake walks a
+    lightmap band by band, so preparing per band would redo this work hundreds of times."""
+
+    def __init__(self, instance, width: int, height: int, samples: int = 1):
+        width, height, S = int(width), int(height), int(samples)
+        if not (1 <= width <= 32768 and 1 <= height <= 32768 and width * height < 2**31):
+            raise BakeError(None, "lightmap size",
+                            f"must be in 1..32768 texels with fewer than 2^31 texels, got {width} x {height}")
+        if not (1 <= S <= 16):
+            raise BakeError(None, "--samples", f"must be in 1..16, got {S}")
+        self.width, self.height, self.samples = width, height, S
+        self.prep = prep = _prepare(instance, width, height, S)
+        self.pos = np.ascontiguousarray(np.asarray(instance.positions, dtype=np.float64).T)
+        self.nrm = np.ascontiguousarray(np.asarray(instance.normals, dtype=np.float64).T)
+
+        # Per-triangle ranges: sub-sample rows/cols with a point inside the bbox, texel rows touched.
+        step = _SUBPIXEL * S
+        xmin, xmax = prep.fx.min(axis=0), prep.fx.max(axis=0)
+        ymin, ymax = prep.fy.min(axis=0), prep.fy.max(axis=0)
+        half = _SUBPIXEL // 2
+        s_iy0 = -((half - ymin) // _SUBPIXEL)               # ceil((ymin - 128) / 256)
+        s_iy1 = (ymax - half) // _SUBPIXEL
+        s_ix0 = -((half - xmin) // _SUBPIXEL)
+        s_ix1 = (xmax - half) // _SUBPIXEL
+        t_r0 = ymin // step                                  # texel rows whose strip the bbox overlaps
+        t_r1 = -((-ymax) // step) - 1
+        t_c0 = xmin // step
+        t_c1 = -((-xmax) // step) - 1
+        WS = width * S
+        s_ok = (s_ix1 >= 0) & (s_ix0 <= WS - 1) & (s_ix0 <= s_ix1)
+        t_ok = (t_c1 >= 0) & (t_c0 <= width - 1)
+        self._srange = (s_iy0, s_iy1, s_ix0, s_ix1, s_ok)
+        self._trange = (t_r0, t_r1, t_c0, t_c1, t_ok)
+
+    def rows(self, r0: int, r1: int) -> Texels:
+        """Samples of texel rows r0..r1-1: exactly the full raster's samples restricted to those
+        rows (same order, same values); pixel indices refer to the full lightmap."""
+        width, height, S, prep = self.width, self.height, self.samples, self.prep
+        r0, r1 = int(r0), int(r1)
+        if not (0 <= r0 <= r1 <= height):
+            raise ValueError(f"rows {(r0, r1)} must satisfy 0 <= r0 <= r1 <= {height}")
+        band_rows = max(1, _BAND_POINTS // (width * S * S))
+        # Output columns are allocated once at an upper bound (one sample per sub-sample point plus
+        # one conservative sample per texel) and filled band by band: np.empty only reserves
+        # address space, so just the pages written become resident and no concatenation copies
+        # the result a second time (fresh pages are expensive). Past _PREALLOC_MAX samples the
+        # bound would be wasteful address space, so bands are concatenated instead.
+        cap = (r1 - r0) * width * (S * S + 1)
+        prealloc = cap <= _PREALLOC_MAX
+        if prealloc:
+            cols = [np.empty((cap, 3), np.float32) for _ in range(3)]
+            cols += [np.empty(cap, np.int32), np.empty(cap, np.float32), np.empty(cap, np.int32)]
+        parts = []
+        k = 0
+        overlap = 0
+        for b0 in range(r0, r1, band_rows):
+            b1 = min(r1, b0 + band_rows)
+            out, ov = _band(prep, self.pos, self.nrm, width, S, b0, b1, self._srange, self._trange)
+            overlap += ov
+            if out is None:
+                continue
+            if prealloc:
+                n = out[0].shape[0]
+                for dst, src in zip(cols, out):
+                    dst[k:k + n] = src
+                k += n
+            else:
+                parts.append(out)
+        if prealloc:
+            cols = [c[:k] for c in cols]
+        else:
+            empty = _finish([np.zeros(0)] * 3, [np.zeros(0)] * 3, [np.zeros(0)] * 3,
+                            np.zeros(0, np.int32), np.zeros(0), np.zeros(0, np.int32))
+            cols = [np.concatenate([p[i] for p in parts] + [empty[i]]) for i in range(6)]
+        return Texels(width, height, *cols, overlap_samples=int(overlap))
+
+
 def rasterize(instance, width: int, height: int, samples: int = 1, *,
               rows: tuple[int, int] | None = None) -> Texels:
     """Rasterise ``instance`` (uses ``positions``, ``normals``, ``uvs``, ``triangles``, ``name``)
@@ -215,74 +295,11 @@ def rasterize(instance, width: int, height: int, samples: int = 1, *,
 
     rows : (r0, r1) or None
         Rasterise only texel rows r0..r1-1 (the full raster's samples restricted to those rows).
+        To walk a big lightmap band by band, prepare once with :class:`Rasterizer` instead.
     Returns :class:`Texels` (pixel indices refer to the full lightmap).
     """
-    width, height, S = int(width), int(height), int(samples)
-    if not (1 <= width <= 32768 and 1 <= height <= 32768 and width * height < 2**31):
-        raise BakeError(None, "lightmap size",
-                        f"must be in 1..32768 texels with fewer than 2^31 texels, got {width} x {height}")
-    if not (1 <= S <= 16):
-        raise BakeError(None, "--samples", f"must be in 1..16, got {S}")
-    r0, r1 = (0, height) if rows is None else (int(rows[0]), int(rows[1]))
-    if not (0 <= r0 <= r1 <= height):
-        raise ValueError(f"rows {rows} must satisfy 0 <= r0 <= r1 <= {height}")
-
-    prep = _prepare(instance, width, height, S)
-    pos = np.ascontiguousarray(np.asarray(instance.positions, dtype=np.float64).T)
-    nrm = np.ascontiguousarray(np.asarray(instance.normals, dtype=np.float64).T)
-
-    # Per-triangle ranges: sub-sample rows/cols with a point inside the bbox, texel rows touched.
-    step = _SUBPIXEL * S
-    xmin, xmax = prep.fx.min(axis=0), prep.fx.max(axis=0)
-    ymin, ymax = prep.fy.min(axis=0), prep.fy.max(axis=0)
-    half = _SUBPIXEL // 2
-    s_iy0 = -((half - ymin) // _SUBPIXEL)               # ceil((ymin - 128) / 256)
-    s_iy1 = (ymax - half) // _SUBPIXEL
-    s_ix0 = -((half - xmin) // _SUBPIXEL)
-    s_ix1 = (xmax - half) // _SUBPIXEL
-    t_r0 = ymin // step                                  # texel rows whose strip the bbox overlaps
-    t_r1 = -((-ymax) // step) - 1
-    t_c0 = xmin // step
-    t_c1 = -((-xmax) // step) - 1
-    WS = width * S
-    s_ok = (s_ix1 >= 0) & (s_ix0 <= WS - 1) & (s_ix0 <= s_ix1)
-    t_ok = (t_c1 >= 0) & (t_c0 <= width - 1)
-
-    band_rows = max(1, _BAND_POINTS // (width * S * S))
-    # Output columns are allocated once at an upper bound (one sample per sub-sample point plus one
-    # conservative sample per texel) and filled band by band: np.empty only reserves address
-    # space, so just the pages written become resident and no concatenation copies the result a
-    # second time (fresh pages are expensive). Past _PREALLOC_MAX samples the bound would be
-    # wasteful address space, so bands are concatenated instead.
-    cap = (r1 - r0) * width * (S * S + 1)
-    prealloc = cap <= _PREALLOC_MAX
-    if prealloc:
-        cols = [np.empty((cap, 3), np.float32) for _ in range(3)]
-        cols += [np.empty(cap, np.int32), np.empty(cap, np.float32), np.empty(cap, np.int32)]
-    parts = []
-    k = 0
-    overlap = 0
-    for b0 in range(r0, r1, band_rows):
-        b1 = min(r1, b0 + band_rows)
-        out, ov = _band(prep, pos, nrm, width, S, b0, b1,
-                        (s_iy0, s_iy1, s_ix0, s_ix1, s_ok), (t_r0, t_r1, t_c0, t_c1, t_ok))
-        overlap += ov
-        if out is None:
-            continue
-        if prealloc:
-            n = out[0].shape[0]
-            for dst, src in zip(cols, out):
-                dst[k:k + n] = src
-            k += n
-        else:
-            parts.append(out)
-    if prealloc:
-        cols = [c[:k] for c in cols]
-    else:
-        empty = _finish([np.zeros(0)] * 3, [np.zeros(0)] * 3, [np.zeros(0)] * 3,
-                        np.zeros(0, np.int32), np.zeros(0), np.zeros(0, np.int32))
-        cols = [np.concatenate([p[i] for p in parts] + [empty[i]]) for i in range(6)]
-    return Texels(width, height, *cols, overlap_samples=int(overlap))
+    r = Rasterizer(instance, width, height, samples)
+    return r.rows(*((0, r.height) if rows is None else rows))
 
 
 # --------------------------------------------------------------------------------------------

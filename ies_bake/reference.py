@@ -53,7 +53,7 @@ class NumpyBackend:
             out[l, ok] = cand * cosn[ok] / r2[ok]
         return out
 
-    def shadow_rays(self, pairs, eps, out=None):
+    def shadow_rays(self, pairs, eps, out=None, shift=None):
         pairs = np.asarray(pairs, np.int64)
         light, sample = np.divmod(pairs, self._k)
         p = self._pos[sample]
@@ -64,6 +64,8 @@ class NumpyBackend:
         d = x - o
         length = np.linalg.norm(d, axis=1)
         u = d / np.where(length > 0, length, 1.0)[:, None]
+        if shift is not None:
+            o = o.astype(np.float32) - np.asarray(shift, np.float32)
         rays = (o.astype(np.float32), u.astype(np.float32), np.maximum(length - eps, 0.0).astype(np.float32))
         if out is None:
             return rays

@@ -145,6 +145,22 @@ class _Visibility:
         self._run(lambda s: self._occluded_block(o[s], d[s], t[s], out, s), n)
         return out
 
+    def occluded_shifted(self, origins, directions, tfar) -> np.ndarray:
+        """:meth:`occluded` for origins already given relative to :attr:`centre` (float32, as the
+        shadow-ray kernel writes them). The bake's fast path: no per-ray conversion, and the
+        arrays may be used as scratch by the tracer."""
+        o, d, t = _check_rays(origins, directions, tfar)
+        n = o.shape[0]
+        self.rays_traced += n
+        out = np.zeros(n, dtype=bool)
+        if n == 0 or self.triangles.shape[0] == 0:
+            return out
+        self._run(lambda s: self._occluded_shifted_block(o[s], d[s], t[s], out, s), n)
+        return out
+
+    def _occluded_shifted_block(self, o, d, t, out, s):
+        self._occluded_block(np.asarray(o, np.float64) + self.centre, d, t, out, s)
+
     def closest(self, origins, directions) -> np.ndarray:
         """Closest-hit triangle index (into :attr:`triangles`) per ray, -1 for a miss; (n,) int64."""
         o, d, _ = _check_rays(origins, directions)
@@ -192,21 +208,28 @@ class _Visibility:
         org64 = np.asarray(o, np.float64) + eps * nrm64
 
         def back_hits(idx, dirs_local):
-            """Back-face hit counts (len(idx),) for the rays ``dirs_local`` (m, 3) around normals."""
+            """Back-face hit counts (len(idx),) for the rays ``dirs_local`` (m, 3) around normals.
+            Each chunk of samples builds, traces and scores its rays inside one worker thread, so
+            the numpy work is spread over the cores along with the tracing."""
             m = dirs_local.shape[0]
             counts = np.zeros(idx.shape[0], np.int64)
-            block = max(1, _INSIDE_RAYS // m)
-            for b0 in range(0, idx.shape[0], block):
-                sel = idx[b0:b0 + block]
+            block = max(1, min(_INSIDE_RAYS, _CHUNK_RAYS) // m)
+
+            def work(s):
+                sel = idx[s]
                 nb = nrm64[sel]
                 t, bt = _frames(nb)
                 dirs = (dirs_local[None, :, 0:1] * t[:, None, :] + dirs_local[None, :, 1:2] * bt[:, None, :]
                         + dirs_local[None, :, 2:3] * nb[:, None, :]).reshape(-1, 3)
                 org = np.repeat(org64[sel], m, axis=0)
-                prim = self.closest(org, dirs)
+                prim = np.full(org.shape[0], -1, np.int64)
+                self._closest_block(org, dirs, prim, slice(None))
                 hit = prim >= 0
                 facing = np.einsum("ij,ij->i", dirs, self.face_normals[np.where(hit, prim, 0)])
-                counts[b0:b0 + block] = (hit & (facing > 0.0)).reshape(-1, m).sum(axis=1)
+                counts[s] = (hit & (facing > 0.0)).reshape(-1, m).sum(axis=1)
+
+            self._run(work, idx.shape[0], block)
+            self.rays_traced += idx.shape[0] * m
             return counts
 
         all_idx = np.arange(n)
@@ -218,8 +241,8 @@ class _Visibility:
         return result
 
     # -- helpers ------------------------------------------------------------------------------
-    def _run(self, work, n: int):
-        chunks = [slice(i, min(n, i + _CHUNK_RAYS)) for i in range(0, n, _CHUNK_RAYS)]
+    def _run(self, work, n: int, chunk: int = _CHUNK_RAYS):
+        chunks = [slice(i, min(n, i + chunk)) for i in range(0, n, chunk)]
         if self.threads == 1 or len(chunks) == 1:
             for s in chunks:
                 work(s)
@@ -254,6 +277,10 @@ class EmbreeVisibility(_Visibility):
         res = self._scene.run(self._origins(o), np.ascontiguousarray(d, dtype=np.float32),
                               dists=np.array(t, dtype=np.float32, copy=True), query="OCCLUDED")
         out[s] = res == 0                                    # embreex: 0 = occluded, -1 = clear
+
+    def _occluded_shifted_block(self, o, d, t, out, s):
+        res = self._scene.run(o, d, dists=t, query="OCCLUDED")
+        out[s] = res == 0
 
     def _closest_block(self, o, d, out, s):
         res = self._scene.run(self._origins(o), np.ascontiguousarray(d, dtype=np.float32),

@@ -102,8 +102,11 @@ kernel void contribution(const int n_samples, const int n_lights,
  * Origin: sample offset by eps along the geometric normal, on the side facing the light (Embree's
  * tnear is 0, so the ray must not start on its own surface). The ray ends eps short of the light,
  * so a light mounted flush on a surface is not shadowed by that surface.
- * Outputs are packed float triples (not float3, which is 16 bytes) for embreex's (n, 3) arrays. */
+ * Outputs are packed float triples (not float3, which is 16 bytes) for embreex's (n, 3) arrays;
+ * origins are written relative to ``shift`` (the tracer's recentred frame, which keeps float32
+ * precision in scenes far from the origin) so the tracer needs no per-ray conversion. */
 kernel void shadow_rays(const int n_pairs, const int n_samples, const float eps,
+                        const float4 shift,             /* subtracted from origins (tracer's frame) */
                         global const int *pair,
                         global const float *pos,        /* (k, 4) */
                         global const float *geo,        /* (k, 4) unit geometric normals */
@@ -126,9 +129,9 @@ kernel void shadow_rays(const int n_pairs, const int n_samples, const float eps,
     float dx = xx - ox, dy = xy - oy, dz = xz - oz;
     float len = IB_SQRT(dx * dx + dy * dy + dz * dz);
     float inv = 1.0f / len;
-    org[3 * q] = ox;
-    org[3 * q + 1] = oy;
-    org[3 * q + 2] = oz;
+    org[3 * q] = ox - shift.x;
+    org[3 * q + 1] = oy - shift.y;
+    org[3 * q + 2] = oz - shift.z;
     dir[3 * q] = dx * inv;
     dir[3 * q + 1] = dy * inv;
     dir[3 * q + 2] = dz * inv;

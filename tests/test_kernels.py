@@ -114,6 +114,11 @@ def test_shadow_rays_match_numpy_twin(device):
     o1, d1, t1 = cl_b.shadow_rays(pairs, eps)
     o2, d2, t2 = np_b.shadow_rays(pairs, eps)
     assert np.allclose(o1, o2, atol=1e-5) and np.allclose(d1, d2, atol=1e-5) and np.allclose(t1, t2, atol=1e-5)
+    shift = np.array([1.5, -2.0, 0.25])
+    o3, d3, t3 = cl_b.shadow_rays(pairs, eps, shift=shift)
+    assert np.allclose(o3 + shift, o1, atol=1e-5) and np.array_equal(d3, d1) and np.array_equal(t3, t1)
+    o4, _, _ = np_b.shadow_rays(pairs, eps, shift=shift)
+    assert np.allclose(o4, o3, atol=1e-5)
     # independent check of the definition: origin + tfar * dir lands eps short of the light
     light = pairs // 3000
     end = o2.astype(np.float64) + (t2.astype(np.float64) + eps)[:, None] * d2

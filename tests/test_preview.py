@@ -30,7 +30,7 @@ def test_files_exist_and_are_valid_pngs_of_expected_size(tmp_path):
     tm = imread(paths[0])
     assert tm.shape[:2] == (24, 32)
     lux = imread(paths[1])
-    assert lux.shape[:2] == (600, 800)
+    assert lux.shape[:2] == (480, 640)
     assert not [p for p in (tmp_path / "out").iterdir() if p.suffix == ".tmp"]
 
 
@@ -83,7 +83,7 @@ def test_log_scale_for_high_dynamic_range_and_empty_maps(tmp_path):
     lux = np.geomspace(0.01, 1e4, H * W, dtype=np.float32).reshape(H, W)
     rgb = np.repeat(lux[..., None], 3, axis=2)
     paths = write_previews(tmp_path, "hdr", rgb, np.ones((H, W), np.float32))
-    assert imread(paths[1]).shape[:2] == (600, 800)
+    assert imread(paths[1]).shape[:2] == (480, 640)
     # all-uncovered and all-zero lightmaps still render
     write_previews(tmp_path, "empty", np.zeros((4, 4, 3), np.float32), np.zeros((4, 4), np.float32))
     write_previews(tmp_path, "zero", np.zeros((4, 4, 3), np.float32), np.ones((4, 4), np.float32))

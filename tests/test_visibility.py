@@ -232,3 +232,23 @@ def test_inside_empty_scene_and_no_triangles():
     o = np.zeros((3, 3), np.float32)
     assert not vis.occluded(o, o + [0, 0, 1], np.ones(3, np.float32)).any()
     assert not vis.inside(o, o + [0, 0, 1], 8).any()
+
+
+@pytest.mark.parametrize("cls", BACKENDS)
+def test_occluded_shifted_equals_occluded(cls):
+    """The bake's fast path takes origins relative to the tracer's centre; same answers."""
+    v, t = box([2.0, 1.0, -1.0], [3.0, 2.5, 0.5])
+    floor = quad([-5, -5, 0], [10, 0, 0], [0, 10, 0])
+    vis = cls(make_scene((v, t), floor))
+    rng = np.random.default_rng(11)
+    o = rng.uniform([-4, -4, 0.01], [4, 4, 3], (2000, 3)).astype(np.float32)
+    target = rng.uniform([-4, -4, -1.0], [4, 4, 3], (2000, 3))   # a quarter end below the floor
+    d = target - o
+    dist = np.linalg.norm(d, axis=1)
+    d = (d / dist[:, None]).astype(np.float32)
+    tfar = (dist * 0.999).astype(np.float32)
+    ref = vis.occluded(o, d, tfar)
+    shifted = (o.astype(np.float64) - vis.centre).astype(np.float32)
+    got = vis.occluded_shifted(shifted, d, tfar.copy())
+    assert 0.05 < ref.mean() < 0.95
+    assert (got != ref).sum() <= 2          # float32 rounding of the shift may flip a grazing ray
