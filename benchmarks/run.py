@@ -6,7 +6,7 @@
 Sections (see benchmarks/README.md for what each number means):
 
 1. shadow   -- bake a procedural furnished room, record the exact shadow rays the bake traces
-               (every ``EmbreeVisibility.occluded`` call, during the untimed warm-up bake), trace
+               (every ``EmbreeVisibility.occluded_shifted`` call, during the untimed warm-up bake), trace
                the same rays raw with embreex, one contiguous chunk per core, one thread per core:
                the ceiling. shadow_vs_embree_ratio = bake shadow-stage rate / raw rate.
 2. kernel   -- the OpenCL ``contribution`` kernel (profiling-event time) vs
@@ -32,6 +32,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -122,7 +123,7 @@ _BASE = {"triangles": 80_000, "lights": 8, "resolution": 512, "samples": 1, "til
 
 MODES = {
     "full": Mode(
-        "full", repeats=5, shadow_triangles=80_000, shadow_lights=8, shadow_resolution=1024, shadow_samples=2,
+        "full", repeats=5, shadow_triangles=80_000, shadow_lights=32, shadow_resolution=1024, shadow_samples=2,
         kernel_samples=65536, kernel_lights=32, kernel_profile_resolution=256, demo_repeats=3,
         scaling_base=_BASE,
         scaling={"lightmap_size": ("resolution", [256, 512, 1024, 2048, 4096], {"lights": 32}),
@@ -131,7 +132,7 @@ MODES = {
                  "tile_size": ("tile_size", [4096, 16384, 65536, 262144, 1048576], {"resolution": 1024})},
         point_timeout_s=900.0),
     "quick": Mode(
-        "quick", repeats=3, shadow_triangles=80_000, shadow_lights=8, shadow_resolution=512, shadow_samples=2,
+        "quick", repeats=3, shadow_triangles=80_000, shadow_lights=32, shadow_resolution=512, shadow_samples=2,
         kernel_samples=65536, kernel_lights=32, kernel_profile_resolution=256, demo_repeats=1,
         scaling_base=_BASE,
         scaling={"lightmap_size": ("resolution", [256, 1024], {"lights": 32}),
@@ -315,6 +316,32 @@ def recording(cls, name: str, calls: list):
             delattr(cls, name)
 
 
+@contextmanager
+def recording_blocks(cls, name: str, calls: list):
+    """Like :func:`recording` for the per-chunk ``_closest_block(self, o, d, out, s)`` methods that
+    write their result into ``out[s]``: records ((o, d), out[s]) after each call."""
+    had = name in cls.__dict__
+    own = cls.__dict__.get(name)
+    method = getattr(cls, name)
+
+    def wrapper(self, o, d, out, s):
+        method(self, o, d, out, s)
+        with _RECORD_LOCK:
+            calls.append(((np.array(o), np.array(d)), np.array(out[s])))
+
+    setattr(cls, name, wrapper)
+    try:
+        yield calls
+    finally:
+        if had:
+            setattr(cls, name, own)
+        else:
+            delattr(cls, name)
+
+
+_RECORD_LOCK = threading.Lock()
+
+
 def _stage_medians(reports: list[dict]) -> dict:
     keys = sorted({k for r in reports for k in r["seconds"]})
     return {k: median(r["seconds"].get(k, 0.0) for r in reports) for k in keys}
@@ -337,15 +364,17 @@ class RawEmbree:
         self.scene = rtcs.EmbreeScene()
         TriangleMesh(self.scene, np.ascontiguousarray((tris - centre).astype(np.float32)))
 
-        def origins(calls):
+        def origins(calls, shifted=False):
             o = np.concatenate([c[0][0] for c in calls]) if calls else np.zeros((0, 3))
+            if shifted:   # occluded_shifted: the kernel already wrote them relative to the centre
+                return np.ascontiguousarray(o, dtype=np.float32)
             return np.ascontiguousarray(o.astype(np.float64) - centre, dtype=np.float32)
 
         def directions(calls):
             d = np.concatenate([c[0][1] for c in calls]) if calls else np.zeros((0, 3))
             return np.ascontiguousarray(d, dtype=np.float32)
 
-        self.occ = (origins(occluded_calls), directions(occluded_calls),
+        self.occ = (origins(occluded_calls, shifted=True), directions(occluded_calls),
                     np.ascontiguousarray(np.concatenate([c[0][2] for c in occluded_calls]), dtype=np.float32)
                     if occluded_calls else np.zeros(0, np.float32))
         self.occ_expected = (np.concatenate([c[1] for c in occluded_calls]) if occluded_calls
@@ -398,7 +427,8 @@ def bench_shadow(mode: Mode, threads: int) -> tuple[dict, dict, dict]:
     occ_calls: list = []
     closest_calls: list = []
     # the warm-up bake (untimed) records every ray the bake traces
-    with recording(EmbreeVisibility, "occluded", occ_calls), recording(EmbreeVisibility, "closest", closest_calls):
+    with recording(EmbreeVisibility, "occluded_shifted", occ_calls), \
+            recording_blocks(EmbreeVisibility, "_closest_block", closest_calls):
         warm = bake(scene, settings, progress=False).report
     raw = RawEmbree(scene, occ_calls, closest_calls)
     if raw.occ[0].shape[0] != warm["rays"] or raw.isect[0].shape[0] != warm["inside_rays"]:
@@ -524,7 +554,9 @@ def bench_kernel(mode: Mode) -> dict:
     expect = nb.contribution()              # warm-up
     times = cl.runner.times.kernel_seconds
     ksecs, walls, nsecs = [], [], []
-    for _ in range(mode.repeats):           # interleaved, so load from elsewhere hits both alike
+    # interleaved, so load from elsewhere hits both alike; at least 7 repeats, since one kernel
+    # launch is ~10 ms and a single preempted repeat would move a median of 3
+    for _ in range(max(7 if mode.name != "smoke" else 1, mode.repeats)):
         before = times.get("contribution", 0.0)
         t0 = time.perf_counter()
         cl.contribution()

@@ -275,6 +275,8 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
         results.append(InstanceResult(inst.name, inst.node, W, H, out, cov, stats))
     if bar is not None:
         bar.close()
+    if vis is not None:
+        vis.close()
 
     kernel_times = {}
     runner = getattr(backend, "runner", None)

@@ -157,13 +157,21 @@ def as_object(path, value: Any, pointer: str) -> dict:
     return value
 
 
-def get_list(path, obj: dict, key: str, pointer: str, default: Any = _REQUIRED) -> list:
+def _property(path, obj: dict, key: str, pointer: str, default: Any):
+    """(pointer, value, found) of ``obj[key]``; an absent key gives ``default`` (found False)
+    unless it is required, which raises."""
     ptr = pointer_join(pointer, key)
-    if key not in obj:
-        if default is _REQUIRED:
-            raise GltfError(path, ptr, "required property is missing")
-        return default
-    v = obj[key]
+    if key in obj:
+        return ptr, obj[key], True
+    if default is _REQUIRED:
+        raise GltfError(path, ptr, "required property is missing")
+    return ptr, default, False
+
+
+def get_list(path, obj: dict, key: str, pointer: str, default: Any = _REQUIRED) -> list:
+    ptr, v, found = _property(path, obj, key, pointer, default)
+    if not found:
+        return v
     if not isinstance(v, list):
         raise GltfError(path, ptr, f"expected an array, found {_kind(v)}")
     return v
@@ -171,12 +179,9 @@ def get_list(path, obj: dict, key: str, pointer: str, default: Any = _REQUIRED) 
 
 def get_int(path, obj: dict, key: str, pointer: str, default: Any = _REQUIRED, *,
             minimum: int | None = 0, maximum: int | None = None) -> int:
-    ptr = pointer_join(pointer, key)
-    if key not in obj:
-        if default is _REQUIRED:
-            raise GltfError(path, ptr, "required property is missing")
-        return default
-    v = obj[key]
+    ptr, v, found = _property(path, obj, key, pointer, default)
+    if not found:
+        return v
     if isinstance(v, float) and v.is_integer():
         v = int(v)
     if isinstance(v, bool) or not isinstance(v, int):
@@ -190,12 +195,9 @@ def get_int(path, obj: dict, key: str, pointer: str, default: Any = _REQUIRED, *
 
 def get_number(path, obj: dict, key: str, pointer: str, default: Any = _REQUIRED, *,
                minimum: float | None = None) -> float:
-    ptr = pointer_join(pointer, key)
-    if key not in obj:
-        if default is _REQUIRED:
-            raise GltfError(path, ptr, "required property is missing")
-        return default
-    v = obj[key]
+    ptr, v, found = _property(path, obj, key, pointer, default)
+    if not found:
+        return v
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
         raise GltfError(path, ptr, f"expected a finite number, found {_kind(v)} {v!r}")
     if minimum is not None and v < minimum:
@@ -205,12 +207,9 @@ def get_number(path, obj: dict, key: str, pointer: str, default: Any = _REQUIRED
 
 def get_numbers(path, obj: dict, key: str, pointer: str, n: int, default: Any = _REQUIRED) -> np.ndarray:
     """A JSON array of exactly ``n`` finite numbers as float64, or ``default``."""
-    ptr = pointer_join(pointer, key)
-    if key not in obj:
-        if default is _REQUIRED:
-            raise GltfError(path, ptr, "required property is missing")
-        return default
-    v = obj[key]
+    ptr, v, found = _property(path, obj, key, pointer, default)
+    if not found:
+        return v
     if (not isinstance(v, list) or len(v) != n
             or any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v)):
         raise GltfError(path, ptr, f"expected an array of {n} numbers, found {json.dumps(v)[:80]}")

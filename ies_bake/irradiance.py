@@ -117,12 +117,28 @@ class OpenCLBackend:
         optional C-contiguous float32 array of at least L * k elements to fill (a view is returned)."""
         r, k, L = self.runner, self._k, self.pack.count
         res = _out_view(out, (L, k))
+        self._release_contrib()
         if L == 0 or k == 0:
             return res
-        buf = r.scratch("contrib", res.nbytes)
+        buf = r.scratch("contrib", res.nbytes) if out is None else self._host_buffer(out)
         r.launch("contribution", k, np.int32(k), np.int32(L), self._pos, self._nrm,
                  self._light_pos, self._light_rot, self._light_grid, self._grids, buf, rows=L)
-        return r.read(buf, res)
+        if out is None:
+            return r.read(buf, res)
+        # written in place into ``out``; mapped for the host (read and write: the bake zeroes the
+        # occluded pairs) until accumulate() hands the same memory back to the device
+        cl = r.cl
+        arr, _ = cl.enqueue_map_buffer(r.queue, buf, cl.map_flags.READ | cl.map_flags.WRITE, 0, (L, k),
+                                       np.float32, is_blocking=True)
+        self._contrib = (arr, buf)
+        return arr
+
+    def _release_contrib(self):
+        held = getattr(self, "_contrib", None)
+        if held is not None:
+            held[0].base.release(self.runner.queue)
+            self._contrib = None
+        return held
 
     def shadow_rays(self, pairs: np.ndarray, eps: float, out=None, shift=None):
         """pairs : (n,) int32 light-major codes light * k + sample. Returns origins (n, 3), unit
@@ -133,16 +149,46 @@ class OpenCLBackend:
         org = _out_view(None if out is None else out[0], (n, 3))
         dirs = _out_view(None if out is None else out[1], (n, 3))
         tfar = _out_view(None if out is None else out[2], (n,))
+        self._release_maps()
         if n == 0:
             return org, dirs, tfar
-        b_org, b_dir, b_t = r.scratch("org", org.nbytes), r.scratch("dir", dirs.nbytes), r.scratch("tfar", tfar.nbytes)
+        if out is not None:
+            # the kernel writes straight into the caller's arrays (CL_MEM_USE_HOST_PTR; on a CPU
+            # device no copy at all), which stay mapped for the host until the next call
+            bufs = [self._host_buffer(a) for a in out]
+        else:
+            bufs = [r.scratch("org", org.nbytes), r.scratch("dir", dirs.nbytes), r.scratch("tfar", tfar.nbytes)]
         sh = np.zeros(4, np.float32)
         if shift is not None:
             sh[:3] = shift
         r.launch("shadow_rays", n, np.int32(n), np.int32(self._k), np.float32(eps), sh,
                  r.upload("pairs", pairs.astype(np.int32, copy=False)), self._pos, self._geo,
-                 self._light_pos, b_org, b_dir, b_t)
-        return r.read(b_org, org), r.read(b_dir, dirs), r.read(b_t, tfar)
+                 self._light_pos, *bufs)
+        if out is None:
+            return r.read(bufs[0], org), r.read(bufs[1], dirs), r.read(bufs[2], tfar)
+        cl = r.cl
+        mapped = []
+        for buf, shape in zip(bufs, ((n, 3), (n, 3), (n,))):
+            arr, _ = cl.enqueue_map_buffer(r.queue, buf, cl.map_flags.READ, 0, shape, np.float32,
+                                           is_blocking=True)
+            mapped.append(arr)
+        self._maps = mapped
+        return tuple(mapped)
+
+    def _host_buffer(self, array: np.ndarray):
+        """A device buffer over ``array``'s memory (kept with the array, so its id stays unique)."""
+        cache = self.__dict__.setdefault("_host_buffers", {})
+        hit = cache.get(id(array))
+        if hit is None or hit[0] is not array:
+            cl = self.runner.cl
+            buf = cl.Buffer(self.runner.context, cl.mem_flags.READ_WRITE | cl.mem_flags.USE_HOST_PTR, hostbuf=array)
+            hit = cache[id(array)] = (array, buf)
+        return hit[1]
+
+    def _release_maps(self) -> None:
+        for arr in getattr(self, "_maps", ()):
+            arr.base.release(self.runner.queue)
+        self._maps = []
 
     def accumulate(self, start: np.ndarray, valid: np.ndarray, contrib: np.ndarray) -> np.ndarray:
         """start : (t+1,) int32 sample offsets per texel; valid : (k,) bool; contrib : (L, k)
@@ -153,9 +199,15 @@ class OpenCLBackend:
         if t <= 0:
             return out
         buf = r.scratch("texels", out.nbytes)
+        held = getattr(self, "_contrib", None)
+        if held is not None and contrib is held[0]:
+            self._release_contrib()      # unmapping makes the host's edits visible to the device
+            contrib_buf = held[1]
+        else:
+            contrib_buf = r.upload("contrib_in", contrib)
         r.launch("accumulate", t, np.int32(t), np.int32(self._k), np.int32(self.pack.count),
                  r.upload("start", start.astype(np.int32, copy=False)),
-                 r.upload("valid", valid.astype(np.uint8)), r.upload("contrib_in", contrib), self._rgb, buf)
+                 r.upload("valid", valid.astype(np.uint8)), contrib_buf, self._rgb, buf)
         return r.read(buf, out)
 
 

@@ -20,7 +20,7 @@ KERNEL_FILES = ("irradiance.cl",)
 
 #: Every launch uses this work-group size (global sizes are padded to a multiple). PoCL compiles one
 #: specialisation per distinct local size, so a fixed size keeps the cold build to one compile.
-LOCAL_SIZE = 64
+LOCAL_SIZE = 256
 
 
 def kernel_dir() -> Path:

@@ -73,9 +73,10 @@ def hemisphere_directions(n_rays: int) -> np.ndarray:
 
 
 def _frames(normals: np.ndarray):
-    """Orthonormal tangent frames (t, b) around unit normals (n, 3) (Duff et al. 2017)."""
+    """Orthonormal tangent frames (t, b) around unit normals (n, 3) (Duff et al. 2017), in the
+    normals' dtype."""
     x, y, z = normals[:, 0], normals[:, 1], normals[:, 2]
-    s = np.where(z >= 0.0, 1.0, -1.0)
+    s = np.where(z >= 0.0, 1.0, -1.0).astype(normals.dtype)
     a = -1.0 / (s + z)
     b = x * y * a
     t = np.stack([1.0 + s * x * x * a, s * b, -s * x], axis=1)
@@ -119,6 +120,7 @@ class _Visibility:
         g = np.cross(e1, e2)
         gl = np.linalg.norm(g, axis=1, keepdims=True)
         self.face_normals = np.divide(g, gl, out=np.zeros_like(g), where=gl > 0)   # (F, 3) unit
+        self._face_normals32 = self.face_normals.astype(np.float32)
         if self.triangles.shape[0]:
             lo = self.triangles.reshape(-1, 3).min(axis=0)
             hi = self.triangles.reshape(-1, 3).max(axis=0)
@@ -130,36 +132,39 @@ class _Visibility:
             threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
         self.threads = max(1, int(threads or 1))
         self.rays_traced = 0
+        self._pool = None
 
     # -- public interface ---------------------------------------------------------------------
     def occluded(self, origins, directions, tfar) -> np.ndarray:
         """Shadow rays. origins (n, 3) metres world (already offset off their surface),
         directions (n, 3) unit, tfar (n,) metres. Returns (n,) bool, True where any triangle is
         hit at 0 <= t <= tfar."""
-        o, d, t = _check_rays(origins, directions, tfar)
-        n = o.shape[0]
-        self.rays_traced += n
-        out = np.zeros(n, dtype=bool)
-        if n == 0 or self.triangles.shape[0] == 0:
-            return out
-        self._run(lambda s: self._occluded_block(o[s], d[s], t[s], out, s), n)
-        return out
+        return self._occlusion(origins, directions, tfar, self._occluded_block)
 
     def occluded_shifted(self, origins, directions, tfar) -> np.ndarray:
         """:meth:`occluded` for origins already given relative to :attr:`centre` (float32, as the
         shadow-ray kernel writes them). The bake's fast path: no per-ray conversion, and the
         arrays may be used as scratch by the tracer."""
+        return self._occlusion(origins, directions, tfar, self._occluded_shifted_block)
+
+    def _occlusion(self, origins, directions, tfar, block) -> np.ndarray:
         o, d, t = _check_rays(origins, directions, tfar)
         n = o.shape[0]
         self.rays_traced += n
         out = np.zeros(n, dtype=bool)
         if n == 0 or self.triangles.shape[0] == 0:
             return out
-        self._run(lambda s: self._occluded_shifted_block(o[s], d[s], t[s], out, s), n)
+        self._run(lambda s: block(o[s], d[s], t[s], out, s), n)
         return out
 
     def _occluded_shifted_block(self, o, d, t, out, s):
         self._occluded_block(np.asarray(o, np.float64) + self.centre, d, t, out, s)
+
+    def _closest_shifted(self, o, d) -> np.ndarray:
+        """Closest-hit triangle per ray for origins relative to :attr:`centre`; (n,) int64."""
+        out = np.full(o.shape[0], -1, np.int64)
+        self._closest_block(np.asarray(o, np.float64) + self.centre, d, out, slice(None))
+        return out
 
     def closest(self, origins, directions) -> np.ndarray:
         """Closest-hit triangle index (into :attr:`triangles`) per ray, -1 for a miss; (n,) int64."""
@@ -201,31 +206,32 @@ class _Visibility:
         if n == 0 or self.triangles.shape[0] == 0:
             return result
         eps = self.epsilon if offset is None else float(offset)
-        local = hemisphere_directions(n_rays)
+        local = hemisphere_directions(n_rays).astype(np.float32)
         first = (n_rays + 1) // 2
         nrm64 = np.asarray(nrm, np.float64)
         nrm64 = nrm64 / np.maximum(np.linalg.norm(nrm64, axis=1, keepdims=True), 1e-30)
-        org64 = np.asarray(o, np.float64) + eps * nrm64
+        # per sample once: offset origin in the tracer's recentred frame, float32 like the rays
+        org = (np.asarray(o, np.float64) + eps * nrm64 - self.centre).astype(np.float32)
+        nrm32 = nrm64.astype(np.float32)
+        face32 = self._face_normals32
 
         def back_hits(idx, dirs_local):
             """Back-face hit counts (len(idx),) for the rays ``dirs_local`` (m, 3) around normals.
             Each chunk of samples builds, traces and scores its rays inside one worker thread, so
-            the numpy work is spread over the cores along with the tracing."""
+            the numpy work is spread over the cores along with the tracing (float32 throughout)."""
             m = dirs_local.shape[0]
             counts = np.zeros(idx.shape[0], np.int64)
             block = max(1, min(_INSIDE_RAYS, _CHUNK_RAYS) // m)
 
             def work(s):
                 sel = idx[s]
-                nb = nrm64[sel]
+                nb = nrm32[sel]
                 t, bt = _frames(nb)
                 dirs = (dirs_local[None, :, 0:1] * t[:, None, :] + dirs_local[None, :, 1:2] * bt[:, None, :]
                         + dirs_local[None, :, 2:3] * nb[:, None, :]).reshape(-1, 3)
-                org = np.repeat(org64[sel], m, axis=0)
-                prim = np.full(org.shape[0], -1, np.int64)
-                self._closest_block(org, dirs, prim, slice(None))
+                prim = self._closest_shifted(np.repeat(org[sel], m, axis=0), dirs)
                 hit = prim >= 0
-                facing = np.einsum("ij,ij->i", dirs, self.face_normals[np.where(hit, prim, 0)])
+                facing = np.einsum("ij,ij->i", dirs, face32[np.where(hit, prim, 0)])
                 counts[s] = (hit & (facing > 0.0)).reshape(-1, m).sum(axis=1)
 
             self._run(work, idx.shape[0], block)
@@ -247,9 +253,21 @@ class _Visibility:
             for s in chunks:
                 work(s)
             return
-        with ThreadPoolExecutor(max_workers=min(self.threads, len(chunks))) as pool:
-            for f in [pool.submit(work, s) for s in chunks]:
-                f.result()                                   # re-raise worker errors
+        if self._pool is None:   # one pool for the object's life: a bake makes hundreds of calls
+            self._pool = ThreadPoolExecutor(max_workers=self.threads, thread_name_prefix="ies_bake-trace")
+        for f in [self._pool.submit(work, s) for s in chunks]:
+            f.result()                                       # re-raise worker errors
+
+    def close(self) -> None:
+        """Stop the worker threads (also done when the object is garbage collected)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    def __del__(self):
+        pool = getattr(self, "_pool", None)
+        if pool is not None:
+            pool.shutdown(wait=False)
 
 
 class EmbreeVisibility(_Visibility):
@@ -283,9 +301,10 @@ class EmbreeVisibility(_Visibility):
         out[s] = res == 0
 
     def _closest_block(self, o, d, out, s):
-        res = self._scene.run(self._origins(o), np.ascontiguousarray(d, dtype=np.float32),
-                              query="INTERSECT")
-        out[s] = res
+        out[s] = self._closest_shifted(self._origins(o), np.ascontiguousarray(d, dtype=np.float32))
+
+    def _closest_shifted(self, o, d) -> np.ndarray:
+        return self._scene.run(o, d, query="INTERSECT")
 
 
 class BruteForceVisibility(_Visibility):

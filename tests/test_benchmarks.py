@@ -221,9 +221,11 @@ def test_plot_markdown_and_table(run):
 def test_recording_restores_the_visibility_class(run):
     from ies_bake import visibility
 
-    assert "closest" not in visibility.EmbreeVisibility.__dict__
+    # the harness wraps these two during its warm-up bake; afterwards they are the originals
+    assert "occluded_shifted" not in visibility.EmbreeVisibility.__dict__
+    assert visibility.EmbreeVisibility.occluded_shifted is visibility._Visibility.occluded_shifted
+    assert visibility.EmbreeVisibility.__dict__["_closest_block"].__qualname__ == "EmbreeVisibility._closest_block"
     assert "occluded" not in visibility.EmbreeVisibility.__dict__
-    assert visibility.EmbreeVisibility.occluded is visibility._Visibility.occluded
 
 
 def test_benchmark_scene_shape():
