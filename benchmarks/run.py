@@ -32,7 +32,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -316,30 +315,6 @@ def recording(cls, name: str, calls: list):
             delattr(cls, name)
 
 
-@contextmanager
-def recording_blocks(cls, name: str, calls: list):
-    """Like :func:`recording` for the per-chunk ``_closest_block(self, o, d, out, s)`` methods that
-    write their result into ``out[s]``: records ((o, d), out[s]) after each call."""
-    had = name in cls.__dict__
-    own = cls.__dict__.get(name)
-    method = getattr(cls, name)
-
-    def wrapper(self, o, d, out, s):
-        method(self, o, d, out, s)
-        with _RECORD_LOCK:
-            calls.append(((np.array(o), np.array(d)), np.array(out[s])))
-
-    setattr(cls, name, wrapper)
-    try:
-        yield calls
-    finally:
-        if had:
-            setattr(cls, name, own)
-        else:
-            delattr(cls, name)
-
-
-_RECORD_LOCK = threading.Lock()
 
 
 def _stage_medians(reports: list[dict]) -> dict:
@@ -379,7 +354,7 @@ class RawEmbree:
                     if occluded_calls else np.zeros(0, np.float32))
         self.occ_expected = (np.concatenate([c[1] for c in occluded_calls]) if occluded_calls
                              else np.zeros(0, bool))
-        self.isect = (origins(closest_calls), directions(closest_calls))
+        self.isect = (origins(closest_calls, shifted=True), directions(closest_calls))
         self.isect_expected = (np.concatenate([c[1] for c in closest_calls]) if closest_calls
                                else np.zeros(0, np.int64))
         z = np.zeros((1, 3), np.float32)   # BVH commit happens on the first query: do it untimed
@@ -428,7 +403,7 @@ def bench_shadow(mode: Mode, threads: int) -> tuple[dict, dict, dict]:
     closest_calls: list = []
     # the warm-up bake (untimed) records every ray the bake traces
     with recording(EmbreeVisibility, "occluded_shifted", occ_calls), \
-            recording_blocks(EmbreeVisibility, "_closest_block", closest_calls):
+            recording(EmbreeVisibility, "_closest_shifted", closest_calls):
         warm = bake(scene, settings, progress=False).report
     raw = RawEmbree(scene, occ_calls, closest_calls)
     if raw.occ[0].shape[0] != warm["rays"] or raw.isect[0].shape[0] != warm["inside_rays"]:

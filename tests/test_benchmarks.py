@@ -224,7 +224,7 @@ def test_recording_restores_the_visibility_class(run):
     # the harness wraps these two during its warm-up bake; afterwards they are the originals
     assert "occluded_shifted" not in visibility.EmbreeVisibility.__dict__
     assert visibility.EmbreeVisibility.occluded_shifted is visibility._Visibility.occluded_shifted
-    assert visibility.EmbreeVisibility.__dict__["_closest_block"].__qualname__ == "EmbreeVisibility._closest_block"
+    assert visibility.EmbreeVisibility.__dict__["_closest_shifted"].__qualname__ == "EmbreeVisibility._closest_shifted"
     assert "occluded" not in visibility.EmbreeVisibility.__dict__
 
 
