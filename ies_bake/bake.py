@@ -241,7 +241,8 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
                 with stages("cull"):
                     if not valid.all():
                         contrib[:, ~valid] = 0.0
-                    pairs = np.flatnonzero(contrib.ravel() > 0).astype(np.int32)
+                    # contributions are >= 0, so non-zero means positive; no boolean temporary
+                    pairs = np.flatnonzero(contrib).astype(np.int32)
                 totals["pairs"] += L * k
                 totals["pairs_culled"] += L * k - pairs.shape[0]
                 if settings.shadows and pairs.shape[0]:

@@ -119,8 +119,12 @@ kernel void shadow_rays(const int n_pairs, const int n_samples, const float eps,
     if (q >= n_pairs)
         return;
     int code = pair[q];
-    int l = code / n_samples;
+    /* code / n_samples without an integer division, which CPUs cannot vectorise: a float
+     * estimate, then one correction step each way (the estimate is off by at most one). */
+    int l = (int)((float)code * (1.0f / (float)n_samples));
     int s = code - l * n_samples;
+    l = s < 0 ? l - 1 : (s >= n_samples ? l + 1 : l);
+    s = code - l * n_samples;
     float px = pos[4 * s], py = pos[4 * s + 1], pz = pos[4 * s + 2];
     float gx = geo[4 * s], gy = geo[4 * s + 1], gz = geo[4 * s + 2];
     float xx = light_pos[4 * l], xy = light_pos[4 * l + 1], xz = light_pos[4 * l + 2];

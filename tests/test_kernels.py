@@ -152,3 +152,25 @@ def test_accumulate_matches_numpy_twin(device):
         expect = (contrib[:, s].T.astype(np.float64) @ pack.rgb[:, :3]).sum(0) / max(len(s), 1)
         assert np.allclose(got[t, :3], expect, rtol=1e-5, atol=1e-6)
         assert got[t, 3] == len(s)
+
+
+def test_shadow_rays_split_pair_codes_exactly_at_light_boundaries(device):
+    """The kernel splits code = light * k + sample without an integer division (float estimate
+    plus correction): check every code next to a light boundary at a pair count near 2^24."""
+    rng = np.random.default_rng(17)
+    L, k = 256, 65521                      # 16.8 M codes, k prime
+    lights = [SimpleNamespace(position=np.array([i * 0.01, 3.0, -i * 0.02]), world_from_light=np.eye(3),
+                              multiplier=1.0, color=np.ones(3), profile=None) for i in range(L)]
+    grid = isotropic_profile(1.0).to_grid(8)
+    pack = pack_lights(lights, lambda l: grid)
+    pos = rng.uniform(-3, 3, (k, 3)).astype(np.float32)
+    geo = np.tile(np.float32([0, 1, 0]), (k, 1))
+    b = OpenCLBackend(pack, device)
+    b.load_samples(pos, geo, geo)
+    edges = np.arange(1, L) * k
+    pairs = np.unique(np.concatenate([edges - 1, edges, edges + 1, [0, L * k - 1]])).astype(np.int32)
+    o, d, t = b.shadow_rays(pairs, 0.0)
+    light, sample = np.divmod(pairs.astype(np.int64), k)
+    assert np.array_equal(o, pos[sample])                       # eps = 0: the origin is the sample
+    end = o.astype(np.float64) + t[:, None].astype(np.float64) * d
+    assert np.allclose(end, pack.position[light, :3], atol=1e-4)
