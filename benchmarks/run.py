@@ -134,7 +134,7 @@ MODES = {
         "quick", repeats=3, shadow_triangles=80_000, shadow_lights=32, shadow_resolution=512, shadow_samples=2,
         kernel_samples=65536, kernel_lights=32, kernel_profile_resolution=256, demo_repeats=1,
         scaling_base=_BASE,
-        scaling={"lightmap_size": ("resolution", [256, 1024], {"lights": 32}),
+        scaling={"lightmap_size": ("resolution", [256, 1024, 4096], {"lights": 32}),
                  "lights": ("lights", [1, 8, 32], {}),
                  "triangles": ("triangles", [1_000, 100_000], {}),
                  "tile_size": ("tile_size", [16384, 65536], {})},

@@ -318,3 +318,148 @@ def test_normal_fallbacks_for_degenerate_world_triangles_and_cancelling_normals(
     assert np.array_equal(t.normals[first], [[0, 0, 1]])
     assert np.allclose(np.linalg.norm(t.normals, axis=1), 1.0)
     assert np.all(np.isfinite(t.normals))
+
+
+# ---- internal paths: exact float64 / int64 spans, spatial order, bands and chunks ----
+
+def _bits(a):
+    a = np.ascontiguousarray(a)
+    return a.dtype.str, a.shape, a.tobytes()
+
+
+def _assert_same_raster(a, b, fields=FIELDS):
+    assert a.overlap_samples == b.overlap_samples
+    for f in fields:
+        assert _bits(getattr(a, f)) == _bits(getattr(b, f)), f
+
+
+def _ragged_mesh(seed):
+    """Two jittered grid charts (one mirrored, boundaries jittered too), a big triangle pair and a
+    sliver, all disjoint: many shared edges, conservative texels and triangle sizes."""
+    rng = np.random.default_rng(seed)
+    uvs, tris = [], []
+
+    def add(uv, tri):
+        tris.append(np.asarray(tri) + sum(len(u) for u in uvs))
+        uvs.append(np.asarray(uv, np.float64))
+    n = 9
+    g = np.linspace(0.0, 1.0, n + 1)
+    grid = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    i = (np.arange(n)[:, None] * (n + 1) + np.arange(n)).ravel()
+    quads = np.concatenate([np.c_[i, i + 1, i + n + 2], np.c_[i, i + n + 2, i + n + 1]])
+    for origin, flip in (([0.03, 0.04], False), ([0.03, 0.52], True)):
+        uv = origin + 0.42 * (grid + rng.uniform(-0.3, 0.3, grid.shape) / n)
+        add(uv, quads[:, ::-1] if flip else quads)
+    add([[0.55, 0.05], [0.97, 0.08], [0.93, 0.61], [0.52, 0.58]], [[0, 1, 2], [0, 2, 3]])
+    add([[0.56, 0.70], [0.96, 0.73], [0.60, 0.715]], [[0, 1, 2]])
+    uv = np.concatenate(uvs)
+    pos = np.c_[uv, np.sin(3.0 * uv[:, 0]) * np.cos(2.0 * uv[:, 1])]
+    nrm = rng.normal(size=(len(uv), 3))
+    return make_instance(uv, np.concatenate(tris), positions=pos, normals=nrm)
+
+
+def test_float64_and_int64_edge_paths_agree(monkeypatch):
+    # Spans and barycentrics run in float64 when every edge-function term is an integer below
+    # 2^52 and in int64 otherwise; both are exact, so the rasters must agree bit for bit.
+    from ies_bake import raster
+    inst = _ragged_mesh(1)
+    uv = np.vstack([inst.uvs, [[0.1, 0.1], [0.5, 0.15], [0.2, 0.45]]])      # + an overlapping chart
+    tri = np.vstack([inst.triangles, [[len(uv) - 3, len(uv) - 2, len(uv) - 1]]])
+    inst = make_instance(uv, tri, positions=np.vstack([inst.positions, np.zeros((3, 3))]),
+                         normals=np.vstack([inst.normals, np.tile([0.0, 0.0, 1.0], (3, 1))]))
+    for W, H, S in [(37, 29, 2), (16, 16, 1), (9, 13, 3)]:
+        ref = raster.Rasterizer(inst, W, H, S)
+        assert ref.prep.float_edges
+        a = ref.rows(0, H)
+        assert a.overlap_samples > 0 and np.any(a.weight < 1.0 / (S * S))
+        with monkeypatch.context() as mp:
+            mp.setattr(raster, "_EXACT_FLOAT", 0.0)
+            r = raster.Rasterizer(inst, W, H, S)
+            assert not r.prep.float_edges and r.prep.eaf is None
+            _assert_same_raster(a, r.rows(0, H))
+
+
+def test_triangle_order_changes_only_the_triangle_ids():
+    # Triangles are processed in spatial order; without overlaps the raster depends on the set of
+    # triangles only, so permuting the triangle list just relabels the triangle column.
+    inst = _ragged_mesh(2)
+    perm = np.random.default_rng(5).permutation(len(inst.triangles))
+    shuffled = make_instance(inst.uvs, inst.triangles[perm], positions=inst.positions, normals=inst.normals)
+    for W, H, S in [(41, 37, 2), (20, 23, 1)]:
+        a, b = rasterize(inst, W, H, S), rasterize(shuffled, W, H, S)
+        assert a.overlap_samples == 0 and np.any(a.weight < 1.0 / (S * S))
+        _assert_same_raster(a, b, FIELDS[:-1])
+        assert np.array_equal(perm[b.triangle], a.triangle)
+
+
+def test_overlapping_soup_matches_an_exact_integer_inside_test():
+    # Corners on the rasteriser's fixed-point grid (2^-8 sub-sample spacing) make its snapping
+    # exact, so the inside test can be redone here with integer edge functions: every point sample
+    # must belong to the lowest-index triangle containing its point, overlap_samples must count
+    # the points inside two or more. Soups with a point exactly on an edge are redrawn (the tie
+    # rule is tested elsewhere).
+    W, H, S = 23, 19, 2
+    sx, sy = W * S * 256, H * S * 256
+    ix, iy = np.meshgrid(np.arange(W * S), np.arange(H * S))
+    px, py = (256 * ix + 128).ravel(), (256 * iy + 128).ravel()       # fixed-point sample points
+    rng = np.random.default_rng(11)
+    while True:
+        m = 30
+        centre = rng.integers(0, [sx, sy], (m, 1, 2))
+        corners = centre + rng.integers(-4000, 4000, (m, 3, 2))
+        P = corners.astype(np.int64)
+        e = [(P[:, (k + 1) % 3, None, 0] - P[:, k, None, 0]) * (py - P[:, k, None, 1])
+             - (P[:, (k + 1) % 3, None, 1] - P[:, k, None, 1]) * (px - P[:, k, None, 0]) for k in range(3)]
+        E = np.stack(e)                                                    # (3, m, points)
+        d1, d2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
+        area = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+        if np.any(area == 0):
+            continue
+        E = E * np.sign(area)[None, :, None]                               # positive inside
+        if np.any((E.min(axis=0) == 0)):
+            continue
+        break
+    inside = E.min(axis=0) > 0                                             # (m, points)
+    uv = (corners / [sx, sy]).reshape(-1, 2)
+    inst = make_instance(uv, np.arange(3 * m).reshape(m, 3))
+    assert np.array_equal(np.rint(inst.uvs.astype(np.float64) * [sx, sy]).astype(np.int64),
+                          corners.reshape(-1, 2))                          # snapping is exact
+    t = rasterize(inst, W, H, S)
+    covered = inside.any(axis=0)
+    assert t.overlap_samples == int((inside.sum(axis=0) >= 2).sum()) > 0
+    texel = (iy.ravel() // S) * W + ix.ravel() // S
+    point_texels = np.unique(texel[covered])
+    is_point = np.isin(t.pixel, point_texels)             # conservative texels hold no point
+    assert is_point.sum() == covered.sum()
+    u, v = t.positions[is_point, 0].astype(np.float64), t.positions[is_point, 1].astype(np.float64)
+    k = np.floor(v * H * S).astype(int) * (W * S) + np.floor(u * W * S).astype(int)
+    winner = np.argmax(inside, axis=0)                     # lowest index containing each point
+    assert np.array_equal(np.sort(k), np.flatnonzero(covered))
+    assert np.array_equal(t.triangle[is_point], winner[k])
+
+
+def test_bands_chunks_and_output_path_do_not_change_results(monkeypatch):
+    # Band height, span / clip / preparation chunk sizes, the cached per-band maps and the
+    # concatenating output path are internal: forcing them all small gives the same raster.
+    from ies_bake import raster
+    inst = _ragged_mesh(3)
+    uv = np.vstack([inst.uvs, [[0.6, 0.1], [0.9, 0.3], [0.65, 0.5]]])      # overlaps the big pair
+    tri = np.vstack([inst.triangles, [[len(uv) - 3, len(uv) - 2, len(uv) - 1]]])
+    inst = make_instance(uv, tri)
+    W, H, S = 31, 27, 2
+    ref = rasterize(inst, W, H, S)
+    assert ref.overlap_samples > 0
+    with monkeypatch.context() as mp:
+        for name, value in [("_BAND_POINTS", 1), ("_CHUNK", 7), ("_CLIP_CHUNK", 3), ("_PREP_CHUNK", 5),
+                            ("_PREALLOC_MAX", 0)]:
+            mp.setattr(raster, name, value)
+        _assert_same_raster(ref, rasterize(inst, W, H, S))
+    # one Rasterizer serving tiles (one band each) in any order: its per-band lookup maps are
+    # built for the first band and extended or reused as a prefix by the others
+    r = raster.Rasterizer(inst, W, H, S)
+    tiles = [(20, 27), (0, 1), (1, 20)]
+    parts = {rows: r.rows(*rows) for rows in tiles}
+    ordered = [parts[rows] for rows in sorted(tiles)]
+    for f in FIELDS:
+        assert _bits(getattr(ref, f)) == _bits(np.concatenate([getattr(p, f) for p in ordered])), f
+    assert sum(p.overlap_samples for p in ordered) == ref.overlap_samples
