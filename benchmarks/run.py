@@ -532,11 +532,18 @@ def bench_kernel(mode: Mode) -> dict:
     # interleaved, so load from elsewhere hits both alike; at least 7 repeats, since one kernel
     # launch is ~10 ms and a single preempted repeat would move a median of 3
     for _ in range(max(7 if mode.name != "smoke" else 1, mode.repeats)):
-        before = times.get("contribution", 0.0)
-        t0 = time.perf_counter()
-        cl.contribution()
-        walls.append(time.perf_counter() - t0)
-        ksecs.append(times["contribution"] - before)
+        # three back-to-back launches per repeat, their median kept: a lone launch right after
+        # the numpy pass (hundreds of MB of temporaries) starts with cold caches and sleeping
+        # PoCL threads and measured ~1.6x slower than the launches a bake makes tile after tile
+        per, per_wall = [], []
+        for _ in range(3):
+            before = times.get("contribution", 0.0)
+            t0 = time.perf_counter()
+            cl.contribution()
+            per_wall.append(time.perf_counter() - t0)
+            per.append(times["contribution"] - before)
+        walls.append(median(per_wall))
+        ksecs.append(median(per))
         t0 = time.perf_counter()
         nb.contribution()
         nsecs.append(time.perf_counter() - t0)

@@ -241,8 +241,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
                 with stages("cull"):
                     if not valid.all():
                         contrib[:, ~valid] = 0.0
-                    # contributions are >= 0, so non-zero means positive; no boolean temporary
-                    pairs = np.flatnonzero(contrib).astype(np.int32)
+                    pairs = np.flatnonzero(contrib.reshape(-1) > 0).astype(np.int32)
                 totals["pairs"] += L * k
                 totals["pairs_culled"] += L * k - pairs.shape[0]
                 if settings.shadows and pairs.shape[0]:
