@@ -2,7 +2,7 @@
 
 The install and test lines (`python -m pip ...`, `python -m pytest`) are what `.ci/run` runs; every
 other `sh` line and every `python` block is run here, in order, in one scratch folder. Benchmark
-lines run with `--smoke` appended (their smallest sizes), since the full runs take minutes.
+lines run with `--smoke` in place of their mode (the smallest sizes), since real runs take minutes.
 """
 from __future__ import annotations
 
@@ -57,7 +57,8 @@ def test_every_readme_command_runs(tmp_path):
             if args[0] == "ies-bake":
                 cmd = _cli() + args[1:]
             elif args[:2] == ["python", "benchmarks/run.py"]:
-                cmd = [sys.executable, str(REPO / "benchmarks" / "run.py"), *args[2:], "--smoke"]
+                rest = [a for a in args[2:] if a != "--quick"]     # --smoke replaces the mode
+                cmd = [sys.executable, str(REPO / "benchmarks" / "run.py"), *rest, "--smoke"]
             else:
                 raise AssertionError(f"README command of unknown kind: {line}")
             r = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=900, env=_env())
@@ -75,3 +76,4 @@ def test_every_readme_command_runs(tmp_path):
         assert r.returncode == 0, r.stderr[-3000:]
         assert "lux" in r.stdout and "(" in r.stdout
     assert (tmp_path / "api_out" / "report.json").is_file()
+    assert json.loads((tmp_path / "bench.json").read_text())["summary"]["pairs_per_second"] > 0
