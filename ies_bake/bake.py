@@ -42,7 +42,7 @@ class InstanceResult:
 
     irradiance : (H, W, 3) float32, lux per colour channel, dilated into the padding
     coverage : (H, W) float32 in [0, 1], the covered fraction of each texel (not dilated)
-    stats : texels_covered, lux_min / lux_mean / lux_max (of luminance-free per-channel mean over
+    stats : texels_covered, lux_min / lux_mean / lux_max (of the texel's mean over R, G, B, over
             covered texels), samples, invalid_samples, overlap_samples
     """
 
@@ -126,7 +126,7 @@ def _tiles(pixel: np.ndarray, limit: int):
         a = cut
 
 
-def _luminance_free_stats(img: np.ndarray, cov: np.ndarray) -> dict:
+def _lux_stats(img: np.ndarray, cov: np.ndarray) -> dict:
     covered = cov > 0
     if not covered.any():
         return {"texels_covered": 0, "lux_min": 0.0, "lux_mean": 0.0, "lux_max": 0.0}
@@ -268,7 +268,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
         cov = cov.reshape(H, W)
         with stages("dilate"):
             out = dilate(img, cov, settings.padding)
-        stats = _luminance_free_stats(img, cov)
+        stats = _lux_stats(img, cov)
         stats.update(samples=n_samples, invalid_samples=n_invalid, overlap_samples=n_overlap)
         totals["samples"] += n_samples
         totals["invalid_samples"] += n_invalid
