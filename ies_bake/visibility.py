@@ -154,7 +154,10 @@ class _Visibility:
         out = np.zeros(n, dtype=bool)
         if n == 0 or self.triangles.shape[0] == 0:
             return out
-        self._run(lambda s: block(o[s], d[s], t[s], out, s), n)
+        # one contiguous chunk per thread, as the raw Embree ceiling traces: smaller chunks cost
+        # ~10 % in task hand-offs and ray coherence at a bake's batch sizes
+        chunk = max(_CHUNK_RAYS, -(-n // self.threads))
+        self._run(lambda s: block(o[s], d[s], t[s], out, s), n, chunk)
         return out
 
     def _occluded_shifted_block(self, o, d, t, out, s):
