@@ -558,6 +558,18 @@ def _note_extensions(asset: GltfAsset, warnings: list[str]) -> None:
                 warnings.append(f"/{key}/{i}: {name} is not understood by ies_bake; geometry and lights are read without it")
 
 
+def _node_light(path, exts: dict, name: str, nptr: str, lights: list) -> tuple[str, dict, int]:
+    """(pointer, extension object, light index) of a node's ``name`` light extension, with the
+    index checked against the asset's ``lights`` array of that extension."""
+    lptr = nptr + f"/extensions/{name}"
+    ext = as_object(path, exts[name], lptr)
+    li = get_int(path, ext, "light", lptr)
+    if li >= len(lights):
+        raise GltfError(path, lptr + "/light",
+                        f"light index {li} is out of range: the asset defines {len(lights)} {name} lights")
+    return lptr, ext, li
+
+
 def load_scene(path: str | os.PathLike, *, uv_set: int = 1, generate_uvs: bool = False,
                allow_external: bool = False) -> Scene:
     """Load a .gltf/.glb into a :class:`Scene` (rules in the module docstring).
@@ -618,12 +630,7 @@ def build_scene(asset: GltfAsset, *, uv_set: int = 1, generate_uvs: bool = False
             else:
                 warnings.append(f"{nptr}: mesh {m} has no triangles; nothing to bake")
         if "EXT_lights_ies" in exts:
-            lptr = nptr + "/extensions/EXT_lights_ies"
-            ext = as_object(path, exts["EXT_lights_ies"], lptr)
-            li = get_int(path, ext, "light", lptr)
-            if li >= len(ies_lights):
-                raise GltfError(path, lptr + "/light",
-                                f"light index {li} is out of range: the asset defines {len(ies_lights)} EXT_lights_ies lights")
+            lptr, ext, li = _node_light(path, exts, "EXT_lights_ies", nptr, ies_lights)
             multiplier = get_number(path, ext, "multiplier", lptr, 1.0, minimum=0.0)
             color = np.clip(get_numbers(path, ext, "color", lptr, 3, np.ones(3)), 0.0, 1.0)
             key = ("ies", li)
@@ -634,12 +641,7 @@ def build_scene(asset: GltfAsset, *, uv_set: int = 1, generate_uvs: bool = False
             lights.append(_make_light(world, node_index, li, raw_name or entry_name, fallback, profiles,
                                       profile_keys[key], multiplier, color, light_names, warnings))
         if "KHR_lights_punctual" in exts:
-            lptr = nptr + "/extensions/KHR_lights_punctual"
-            ext = as_object(path, exts["KHR_lights_punctual"], lptr)
-            li = get_int(path, ext, "light", lptr)
-            if li >= len(khr_lights):
-                raise GltfError(path, lptr + "/light",
-                                f"light index {li} is out of range: the asset defines {len(khr_lights)} KHR_lights_punctual lights")
+            lptr, ext, li = _node_light(path, exts, "KHR_lights_punctual", nptr, khr_lights)
             key = ("khr", li)
             if li not in khr_extra:
                 profile, color, multiplier = _punctual_profile(asset, li, warnings)
