@@ -756,6 +756,14 @@ class _Tokens:
     def number(self, what: str) -> float:
         return float(self.floats(1, what)[0][0])
 
+    def nonnegative(self, what: str, name: str | None = None) -> float:
+        """A number that must be >= 0; ``name`` words the error (default ``what``)."""
+        k = self.pos
+        v = self.number(what)
+        if v < 0:
+            raise self.error(k, f"negative {name or what} {v:g}")
+        return v
+
     def integer(self, what: str, lo: int, hi: int | None = None) -> int:
         k = self.pos
         x = self.number(what)
@@ -846,10 +854,7 @@ def _parse(data: bytes, path) -> IESProfile:
 
     n_lamps = tokens.integer("number of lamps", 0)
     lumens = tokens.number("lumens per lamp")
-    k_mult = tokens.pos
-    multiplier = tokens.number("candela multiplier")
-    if multiplier < 0:
-        raise tokens.error(k_mult, f"negative candela multiplier {multiplier:g}")
+    multiplier = tokens.nonnegative("candela multiplier")
     k_nv = tokens.pos
     nv = tokens.integer("number of vertical angles", 2)
     nh = tokens.integer("number of horizontal angles", 1)
@@ -874,14 +879,10 @@ def _parse(data: bytes, path) -> IESProfile:
     width = tokens.number("luminous opening width")
     length = tokens.number("luminous opening length")
     height = tokens.number("luminous opening height")
-    k_bf = tokens.pos
-    ballast = tokens.number("ballast factor")
-    if ballast < 0:
-        raise tokens.error(k_bf, f"negative ballast factor {ballast:g}")
+    ballast = tokens.nonnegative("ballast factor")
     k_blp = tokens.pos
-    blp = tokens.number("ballast-lamp photometric factor / file generation type")
-    if blp < 0:
-        raise tokens.error(k_blp, f"negative ballast-lamp photometric factor {blp:g}")
+    blp = tokens.nonnegative("ballast-lamp photometric factor / file generation type",
+                             "ballast-lamp photometric factor")
     if version == "LM-63-2019" and not any(abs(blp - g) < 5e-6 for g in FILE_GENERATION_TYPES):
         warnings.append(f"line {tokens.line(k_blp)}: unknown LM-63-2019 file generation type {blp:g}")
     watts = tokens.number("input watts")
