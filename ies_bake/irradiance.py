@@ -99,6 +99,12 @@ class OpenCLBackend:
         self._grids = r.to_device(pack.grids)
         self._rgb = r.to_device(pack.rgb)
         self._k = 0
+        # zero-copy state: device buffers over caller arrays (by id, kept with the array), the ray
+        # arrays mapped for the host until the next shadow_rays call, and the mapped contribution
+        # (array, buffer) held until accumulate hands it back to the device
+        self._host_buffers: dict[int, tuple] = {}
+        self._maps: list = []
+        self._contrib = None
 
     @property
     def description(self) -> dict:
@@ -134,7 +140,7 @@ class OpenCLBackend:
         return arr
 
     def _release_contrib(self):
-        held = getattr(self, "_contrib", None)
+        held = self._contrib
         if held is not None:
             held[0].base.release(self.runner.queue)
             self._contrib = None
@@ -177,7 +183,7 @@ class OpenCLBackend:
 
     def _host_buffer(self, array: np.ndarray):
         """A device buffer over ``array``'s memory (kept with the array, so its id stays unique)."""
-        cache = self.__dict__.setdefault("_host_buffers", {})
+        cache = self._host_buffers
         hit = cache.get(id(array))
         if hit is None or hit[0] is not array:
             cl = self.runner.cl
@@ -186,7 +192,7 @@ class OpenCLBackend:
         return hit[1]
 
     def _release_maps(self) -> None:
-        for arr in getattr(self, "_maps", ()):
+        for arr in self._maps:
             arr.base.release(self.runner.queue)
         self._maps = []
 
@@ -199,7 +205,7 @@ class OpenCLBackend:
         if t <= 0:
             return out
         buf = r.scratch("texels", out.nbytes)
-        held = getattr(self, "_contrib", None)
+        held = self._contrib
         if held is not None and contrib is held[0]:
             self._release_contrib()      # unmapping makes the host's edits visible to the device
             contrib_buf = held[1]
