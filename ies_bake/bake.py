@@ -286,11 +286,12 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
     packed = set(int(i) for i in pack.source_index)
     lights = []
     for i, l in enumerate(scene.lights):
+        flux = float(l.profile.total_flux())
         lights.append({
             "name": l.name, "node": int(l.node), "multiplier": float(l.multiplier),
             "color": [float(c) for c in l.color], "position": [float(x) for x in l.position],
-            "profile_flux_lm": float(l.profile.total_flux()),
-            "emitted_flux_lm": float(l.profile.total_flux() * l.multiplier * float(np.mean(l.color))),
+            "profile_flux_lm": flux,
+            "emitted_flux_lm": flux * float(l.multiplier) * float(np.mean(l.color)),
             "culled": i not in packed,
         })
     report = {
