@@ -16,9 +16,11 @@ its own samples, so results do not depend on the tile size.
 """
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,18 +72,21 @@ class BakeResult:
 
 
 class _Stages:
-    """Wall time per stage, seconds."""
+    """Wall time and process CPU time (every thread, OpenCL's included) per stage, seconds: CPU
+    over wall is the number of cores a stage kept busy."""
 
     def __init__(self):
         self.seconds: dict[str, float] = {}
+        self.cpu_seconds: dict[str, float] = {}
 
     @contextmanager
     def __call__(self, name: str):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             yield
         finally:
             self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
+            self.cpu_seconds[name] = self.cpu_seconds.get(name, 0.0) + time.process_time() - c0
 
 
 def lightmap_size(instance, settings: BakeSettings) -> tuple[int, int]:
@@ -140,6 +145,153 @@ def _lux_stats(img: np.ndarray, cov: np.ndarray) -> dict:
     }
 
 
+@dataclass
+class _Run:
+    """What every tile of one bake shares: settings, backends, buffers, counters."""
+
+    settings: BakeSettings
+    backend: object
+    vis: object | None
+    eps: float
+    lights: int
+    tile_limit: int
+    stages: _Stages
+    helper: ThreadPoolExecutor
+    bar: object | None
+    totals: dict = field(default_factory=lambda: {"pairs": 0, "pairs_culled": 0, "rays": 0, "inside_rays": 0,
+                                                  "samples": 0, "invalid_samples": 0, "tiles": 0})
+
+    def __post_init__(self):
+        # Host buffers reused by every tile: fresh multi-megabyte arrays cost a page fault per 4 KiB.
+        self.ray_bufs = (np.empty(RAY_BATCH * 3, np.float32), np.empty(RAY_BATCH * 3, np.float32),
+                         np.empty(RAY_BATCH, np.float32), np.empty(RAY_BATCH, np.int32))
+
+
+def _bands(scene, sizes, settings: BakeSettings, stages: _Stages, helper: ThreadPoolExecutor):
+    """Yield (instance index, r0, r1, Texels) for every band of texel rows of every instance, in
+    order. The first band is rasterised on the calling thread (while the helper builds the BVH);
+    from then on the next band, of this instance or the next (Rasterizer setup included), is
+    rasterised on the helper thread while the caller lights and traces the current one. One band
+    ahead at most, so memory holds two bands."""
+    from .raster import Rasterizer
+
+    S = settings.samples
+    jobs = []
+    for i, (W, H) in enumerate(sizes):
+        band = max(1, settings.tile_size // max(1, W * S * S))
+        jobs += [(i, r0, min(H, r0 + band)) for r0 in range(0, H, band)]
+    prepared: dict[int, Rasterizer] = {}
+
+    def rasterise(j):            # never runs on two threads at once: job j + 1 starts after job j
+        i, r0, r1 = jobs[j]
+        if i not in prepared:
+            prepared.clear()     # the previous instance is done
+            prepared[i] = Rasterizer(scene.instances[i], *sizes[i], S)
+        return prepared[i].rows(r0, r1)
+
+    ahead = None
+    for j, (i, r0, r1) in enumerate(jobs):
+        with stages("rasterise"):
+            tex = rasterise(j) if ahead is None else ahead.result()
+        ahead = helper.submit(rasterise, j + 1) if j + 1 < len(jobs) else None
+        yield i, r0, r1, tex
+
+
+class _Lightmap:
+    """One instance's lightmap while its bands are baked: (H*W, 3) lux, (H*W,) coverage, counts."""
+
+    def __init__(self, index: int, inst, W: int, H: int):
+        self.index, self.inst, self.W, self.H = index, inst, W, H
+        self.img = np.zeros((H * W, 3), np.float32)
+        self.cov = np.zeros(H * W, np.float32)
+        self.counts = {"samples": 0, "invalid": 0, "overlap": 0}
+
+    def finish(self, run: _Run) -> InstanceResult:
+        from .dilate import dilate
+
+        np.clip(self.cov, 0.0, 1.0, out=self.cov)
+        img = self.img.reshape(self.H, self.W, 3)
+        cov = self.cov.reshape(self.H, self.W)
+        with run.stages("dilate"):
+            out = dilate(img, cov, run.settings.padding)
+        c = self.counts
+        stats = _lux_stats(img, cov)
+        stats.update(samples=c["samples"], invalid_samples=c["invalid"], overlap_samples=c["overlap"])
+        run.totals["samples"] += c["samples"]
+        run.totals["invalid_samples"] += c["invalid"]
+        return InstanceResult(self.inst.name, self.inst.node, self.W, self.H, out, cov, stats)
+
+
+def _bake_bands(run: _Run, scene, sizes, bands) -> list:
+    """Every instance's :class:`InstanceResult`, from the band source ``bands`` (see _bands)."""
+    results, current = [], None
+    for i, r0, r1, tex in bands:
+        if current is None or current.index != i:
+            if current is not None:
+                results.append(current.finish(run))
+            current = _Lightmap(i, scene.instances[i], *sizes[i])
+        current.counts["overlap"] += int(tex.overlap_samples)
+        with run.stages("tiles"):
+            tiles = list(_tiles(tex.pixel, run.tile_limit))
+        for a, b in tiles:
+            _bake_tile(run, tex, a, b, current.img, current.cov, current.counts)
+        if run.bar is not None:
+            run.bar.update((r1 - r0) * current.W)
+    if current is not None:
+        results.append(current.finish(run))
+    return results
+
+
+def _bake_tile(run: _Run, tex, a: int, b: int, img: np.ndarray, cov: np.ndarray, counts: dict) -> None:
+    """Samples [a, b) of a band (whole texels): inside test, contribution, cull, shadows,
+    accumulation into ``img`` (H*W, 3) / ``cov`` (H*W,)."""
+    settings, stages, backend, vis, totals = run.settings, run.stages, run.backend, run.vis, run.totals
+    L, eps = run.lights, run.eps
+    totals["tiles"] += 1
+    pos, nrm, geo = tex.positions[a:b], tex.normals[a:b], tex.geo_normals[a:b]
+    pixel, weight = tex.pixel[a:b], tex.weight[a:b]
+    k = b - a
+    counts["samples"] += k
+    with stages("contribution"):
+        backend.load_samples(pos, nrm, geo)
+    if settings.inside_rays > 0 and vis is not None:
+        with stages("inside"):
+            before = vis.rays_traced
+            valid = ~backend.inside(vis, settings.inside_rays, eps, out=run.ray_bufs[:2])
+        totals["inside_rays"] += vis.rays_traced - before
+    else:
+        valid = np.ones(k, bool)
+    counts["invalid"] += int(k - valid.sum())
+    with stages("contribution"):
+        backend.contribution(valid=valid, host=False)
+    with stages("cull"):
+        ends = backend.cull()      # rays per block of pairs, running total; culled pairs get none
+    n_rays = int(ends[-1]) if ends.shape[0] else 0
+    totals["pairs"] += L * k
+    totals["pairs_culled"] += L * k - n_rays
+    if settings.shadows and n_rays:
+        b0, done = 0, 0
+        while b0 < ends.shape[0]:
+            # whole blocks, at most RAY_BATCH rays (a block holds far fewer)
+            b1 = max(b0 + 1, int(np.searchsorted(ends, done + RAY_BATCH, side="right")))
+            with stages("shadow_rays"):
+                codes, org, dirs, tfar = backend.block_rays(b0, b1, eps, out=run.ray_bufs, shift=vis.centre)
+            with stages("trace"):
+                occ = vis.occluded_shifted(org, dirs, tfar)
+            with stages("apply"):
+                backend.zero_occluded(occ)
+            totals["rays"] += codes.shape[0]
+            done = int(ends[b1 - 1])
+            b0 = b1
+    with stages("accumulate"):
+        starts = np.flatnonzero(np.r_[True, pixel[1:] != pixel[:-1]])
+        start = np.r_[starts, k].astype(np.int32)
+        e = backend.accumulate(start, valid, weight=weight)
+        texel = pixel[starts]
+        img[texel] = e[:, :3]
+        cov[texel] = e[:, 3]
+
+
 def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None = None) -> BakeResult:
     """Bake direct irradiance lightmaps.
 
@@ -150,133 +302,75 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
 
     Returns a :class:`BakeResult`; nothing is written (see :func:`write_outputs`).
     """
-    from .dilate import dilate
     from .irradiance import make_backend, pack_lights
-    from .raster import Rasterizer
     from .scene import Scene, load_scene
 
     settings = settings or BakeSettings()
     stages = _Stages()
-    t_start = time.perf_counter()
+    t_start, c_start = time.perf_counter(), time.process_time()
     if not isinstance(scene, Scene):
         with stages("load"):
             scene = load_scene(scene, uv_set=settings.uv_set, generate_uvs=settings.generate_uvs,
                                allow_external=settings.allow_external)
 
-    with stages("profiles"):
-        grid_cache: dict[int, object] = {}
-
-        def grid_for(light):
-            key = id(light.profile)
-            if key not in grid_cache:
-                grid_cache[key] = light.profile.to_grid(settings.profile_resolution)
-            return grid_cache[key]
-
-        pack = pack_lights(scene.lights, grid_for)
-    with stages("kernel_build"):
-        backend = make_backend(pack, settings.device)
-
+    # One helper thread takes the single-threaded work that can overlap the main thread's: the
+    # BVH build while the profiles are resampled, the kernels built and the first band
+    # rasterised, then each next band's rasterisation while the current band is lit and traced
+    # (see _bands). A stage's time is the main thread's wait for it, i.e. the part the overlap
+    # did not hide.
+    helper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ies_bake-helper")
     vis = None
-    eps = settings.shadow_bias
-    if settings.shadows or settings.inside_rays > 0:
-        from .visibility import EmbreeVisibility, scene_epsilon
-
-        with stages("bvh_build"):
-            vis = EmbreeVisibility(scene, threads=settings.threads)
-        if eps is None:
-            eps = scene_epsilon(scene)
-    eps = float(eps if eps is not None else 1e-5)
-
-    L = pack.count
-    S = settings.samples
-    tile_limit = max(S * S, min(settings.tile_size, PAIR_BUDGET // max(L, 1)))
-    sizes = [lightmap_size(inst, settings) for inst in scene.instances]
-    totals = {"pairs": 0, "pairs_culled": 0, "rays": 0, "inside_rays": 0, "samples": 0,
-              "invalid_samples": 0, "tiles": 0}
-
     bar = None
     try:
-        from tqdm import tqdm
+        vis_job = None
+        if settings.shadows or settings.inside_rays > 0:
+            from .visibility import EmbreeVisibility
 
-        bar = tqdm(total=sum(w * h for w, h in sizes), unit="texel", unit_scale=True,
-                   desc="baking", disable=(None if progress is None else not progress), leave=False)
-    except ImportError:  # progress is a nicety; the bake does not depend on it
-        bar = None
+            vis_job = helper.submit(EmbreeVisibility, scene, threads=settings.threads)
+        with stages("profiles"):
+            grid_cache: dict[int, object] = {}
 
-    # Host buffers reused by every tile: fresh multi-megabyte arrays cost a page fault per 4 KiB.
-    contrib_buf = np.empty(L * tile_limit, np.float32)
-    ray_bufs = (np.empty(RAY_BATCH * 3, np.float32), np.empty(RAY_BATCH * 3, np.float32),
-                np.empty(RAY_BATCH, np.float32))
+            def grid_for(light):
+                key = id(light.profile)
+                if key not in grid_cache:
+                    grid_cache[key] = light.profile.to_grid(settings.profile_resolution)
+                return grid_cache[key]
 
-    results = []
-    for inst, (W, H) in zip(scene.instances, sizes):
-        img = np.zeros((H * W, 3), np.float32)
-        cov = np.zeros(H * W, np.float32)
-        n_samples = n_invalid = n_overlap = 0
-        band = max(1, settings.tile_size // max(1, W * S * S))
-        with stages("rasterise"):
-            raster = Rasterizer(inst, W, H, S)
-        for r0 in range(0, H, band):
-            r1 = min(H, r0 + band)
-            with stages("rasterise"):
-                tex = raster.rows(r0, r1)
-            n_overlap += int(tex.overlap_samples)
-            for a, b in _tiles(tex.pixel, tile_limit):
-                totals["tiles"] += 1
-                pos, nrm, geo = tex.positions[a:b], tex.normals[a:b], tex.geo_normals[a:b]
-                pixel, weight = tex.pixel[a:b], tex.weight[a:b]
-                k = b - a
-                n_samples += k
-                if settings.inside_rays > 0 and vis is not None:
-                    with stages("inside"):
-                        before = vis.rays_traced
-                        valid = ~vis.inside(pos, geo, settings.inside_rays, offset=eps)
-                    totals["inside_rays"] += vis.rays_traced - before
-                else:
-                    valid = np.ones(k, bool)
-                n_invalid += int(k - valid.sum())
-                with stages("contribution"):
-                    backend.load_samples(pos, nrm, geo)
-                    contrib = backend.contribution(out=contrib_buf)
-                with stages("cull"):
-                    if not valid.all():
-                        contrib[:, ~valid] = 0.0
-                    pairs = np.flatnonzero(contrib.reshape(-1) > 0).astype(np.int32)
-                totals["pairs"] += L * k
-                totals["pairs_culled"] += L * k - pairs.shape[0]
-                if settings.shadows and pairs.shape[0]:
-                    flat = contrib.reshape(-1)
-                    for c0 in range(0, pairs.shape[0], RAY_BATCH):
-                        batch = pairs[c0:c0 + RAY_BATCH]
-                        with stages("shadow_rays"):
-                            org, dirs, tfar = backend.shadow_rays(batch, eps, out=ray_bufs, shift=vis.centre)
-                        with stages("trace"):
-                            occ = vis.occluded_shifted(org, dirs, tfar)
-                        flat[batch[occ]] = 0.0
-                        totals["rays"] += batch.shape[0]
-                with stages("accumulate"):
-                    starts = np.flatnonzero(np.r_[True, pixel[1:] != pixel[:-1]])
-                    start = np.r_[starts, k].astype(np.int32)
-                    e = backend.accumulate(start, valid, contrib)
-                    texel = pixel[starts]
-                    img[texel] = e[:, :3]
-                    cov[texel] = np.add.reduceat(np.where(valid, weight, 0.0).astype(np.float32), starts)
-            if bar is not None:
-                bar.update((r1 - r0) * W)
-        np.clip(cov, 0.0, 1.0, out=cov)
-        img = img.reshape(H, W, 3)
-        cov = cov.reshape(H, W)
-        with stages("dilate"):
-            out = dilate(img, cov, settings.padding)
-        stats = _lux_stats(img, cov)
-        stats.update(samples=n_samples, invalid_samples=n_invalid, overlap_samples=n_overlap)
-        totals["samples"] += n_samples
-        totals["invalid_samples"] += n_invalid
-        results.append(InstanceResult(inst.name, inst.node, W, H, out, cov, stats))
-    if bar is not None:
-        bar.close()
-    if vis is not None:
-        vis.close()
+            pack = pack_lights(scene.lights, grid_for)
+        with stages("kernel_build"):
+            backend = make_backend(pack, settings.device)
+        sizes = [lightmap_size(inst, settings) for inst in scene.instances]
+        bands = _bands(scene, sizes, settings, stages, helper)
+        first = next(bands, None)              # rasterised here, while the helper builds the BVH
+        eps = settings.shadow_bias
+        if vis_job is not None:
+            from .visibility import scene_epsilon
+
+            with stages("bvh_build"):
+                vis = vis_job.result()
+            if eps is None:
+                eps = scene_epsilon(scene)
+        eps = float(eps if eps is not None else 1e-5)
+
+        L = pack.count
+        S = settings.samples
+        try:
+            from tqdm import tqdm
+
+            bar = tqdm(total=sum(w * h for w, h in sizes), unit="texel", unit_scale=True, desc="baking",
+                       disable=(None if progress is None else not progress), leave=False)
+        except ImportError:  # progress is a nicety; the bake does not depend on it
+            bar = None
+        run = _Run(settings, backend, vis, eps, L, max(S * S, min(settings.tile_size, PAIR_BUDGET // max(L, 1))),
+                   stages, helper, bar)
+        results = _bake_bands(run, scene, sizes, itertools.chain([first] if first else [], bands))
+    finally:
+        helper.shutdown(wait=True)
+        if bar is not None:
+            bar.close()
+        if vis is not None:
+            vis.close()
+    totals = run.totals
 
     kernel_times = {}
     runner = getattr(backend, "runner", None)
@@ -308,6 +402,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
         "device": backend.description,
         "kernel_seconds": kernel_times,
         "seconds": {**stages.seconds, "total": time.perf_counter() - t_start},
+        "cpu_seconds": {**stages.cpu_seconds, "total": time.process_time() - c_start},
         "settings": settings.to_dict(),
         "warnings": list(getattr(scene, "warnings", [])),
     }

@@ -17,6 +17,8 @@ with the file, the 1-based line and the reason.
 """
 from __future__ import annotations
 
+import functools
+
 import math
 import os
 import re
@@ -236,10 +238,8 @@ class IESProfile:
         r = int(resolution)
         if r != resolution or not 2 <= r <= 8192:
             raise ValueError(f"grid resolution must be an integer in [2, 8192], got {resolution!r}")
-        centres = -1.0 + (np.arange(r) + 0.5) * (2.0 / r)
-        uu, vv = np.meshgrid(centres, centres)  # row index = v, column index = u
-        uv = np.stack([uu.ravel(), vv.ravel()], axis=1)
-        inner = self.intensity(direction_from_octahedral(uv)).reshape(r, r).astype(np.float32)
+        vert, horiz = _grid_angles(r, self.photometric_type)
+        inner = _unfolded_table(self).evaluate(vert, horiz).reshape(r, r).astype(np.float32)
         values = np.empty((r + 2, r + 2), dtype=np.float32)
         values[1:-1, 1:-1] = inner
         # (1+e, v) is the point (1-e, -v); (u, 1+e) is (-u, 1-e); corners apply both.
@@ -604,6 +604,20 @@ def direction_from_octahedral(uv) -> np.ndarray:
     y = np.where(upper, (1.0 - np.abs(u)) * sgv, v)
     d = np.stack([x, y, z], axis=1)
     return d / np.linalg.norm(d, axis=1)[:, None]
+
+
+@functools.lru_cache(maxsize=8)
+def _grid_angles(r: int, photometric_type: str) -> tuple[np.ndarray, np.ndarray]:
+    """Photometric angles (vertical, horizontal), each (r*r,) float64 degrees, read-only, of the
+    octahedral cell centres of an r x r grid, row-major (row = v). The same for every profile of
+    a type, so a bake with many profiles computes them once (two thirds of to_grid's time)."""
+    centres = -1.0 + (np.arange(r) + 0.5) * (2.0 / r)
+    uu, vv = np.meshgrid(centres, centres)  # row index = v, column index = u
+    uv = np.stack([uu.ravel(), vv.ravel()], axis=1)
+    vert, horiz = photometric_from_light(direction_from_octahedral(uv), photometric_type)
+    vert.flags.writeable = False
+    horiz.flags.writeable = False
+    return vert, horiz
 
 
 @dataclass(frozen=True)

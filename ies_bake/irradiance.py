@@ -83,6 +83,11 @@ def _f4(a: np.ndarray) -> np.ndarray:
     return out
 
 
+#: Pairs per culling block: one work-item counts, then builds the rays of, this many consecutive
+#: light-major pairs (a batch of shadow rays is a run of whole blocks).
+PAIR_BLOCK = 64
+
+
 class OpenCLBackend:
     """Runs the three kernels on one OpenCL device. Stateful per tile: ``load_samples`` uploads a
     tile's samples once for both ``contribution`` and ``shadow_rays``."""
@@ -105,6 +110,15 @@ class OpenCLBackend:
         self._host_buffers: dict[int, tuple] = {}
         self._maps: list = []
         self._contrib = None
+        self._cbuf = None                # device buffer of the last contribution
+        self._soa_host: dict[str, np.ndarray] = {}   # host memory of the sample buffers
+        self._ends = np.zeros(0, np.int64)
+        self._base = None
+        self._batch = None               # (rays, device buffer of their pair codes) of the last batch
+        # inside test: the hemisphere direction set (n_rays, buffer) and the face normals of the
+        # visibility object last used (vis, buffer), uploaded once
+        self._inside_dirs = None
+        self._faces = None
 
     @property
     def description(self) -> dict:
@@ -112,32 +126,122 @@ class OpenCLBackend:
 
     def load_samples(self, positions: np.ndarray, normals: np.ndarray, geo_normals: np.ndarray) -> None:
         """positions, normals, geo_normals : (k, 3) float32, metres / unit, world."""
-        r = self.runner
-        self._k = int(positions.shape[0])
-        self._pos = r.upload("pos", _f4(positions))
-        self._nrm = r.upload("nrm", _f4(normals))
-        self._geo = r.upload("geo", _f4(geo_normals))
+        self._k = k = int(positions.shape[0])
+        self._pos, self._nrm, self._geo = (self._samples_soa(name, a, k) for name, a in
+                                           (("pos", positions), ("nrm", normals), ("geo", geo_normals)))
 
-    def contribution(self, out: np.ndarray | None = None) -> np.ndarray:
-        """(L, k) float32 lux per unit multiplier, unshadowed, for the loaded samples. ``out``: an
-        optional C-contiguous float32 array of at least L * k elements to fill (a view is returned)."""
+    def _samples_soa(self, name: str, a: np.ndarray, k: int):
+        """A device buffer holding ``a`` (k, 3) as (3, k) float32: host memory the kernels read in
+        place (CL_MEM_USE_HOST_PTR), kept per ``name`` and grown as needed, filled through a map
+        so no upload copies it a second time."""
+        cl, r = self.runner.cl, self.runner
+        host = self._soa_host.get(name)
+        if host is None or host.size < 3 * k:
+            if host is not None:
+                self._host_buffers.pop(id(host), None)
+            host = self._soa_host[name] = np.empty(max(3 * k + (3 * k) // 4, 3), np.float32)
+        buf = self._host_buffer(host)
+        if k:
+            view, _ = cl.enqueue_map_buffer(r.queue, buf, cl.map_flags.WRITE_INVALIDATE_REGION, 0, (3, k),
+                                            np.float32, is_blocking=True)
+            view[...] = np.asarray(a).T
+            view.base.release(r.queue)
+        return buf
+
+    def contribution(self, out: np.ndarray | None = None, valid: np.ndarray | None = None, *,
+                     host: bool = True) -> np.ndarray | None:
+        """(L, k) float32 lux per unit multiplier, unshadowed, for the loaded samples; 0 for
+        samples with ``valid`` (k,) bool False. ``out``: an optional C-contiguous float32 array of
+        at least L * k elements to fill (a view is returned). The result stays on the device for
+        :meth:`cull`, :meth:`block_rays`, :meth:`zero_occluded` and :meth:`accumulate`; with
+        ``host=False`` it is only there (nothing is returned or copied)."""
         r, k, L = self.runner, self._k, self.pack.count
-        res = _out_view(out, (L, k))
+        res = _out_view(out, (L, k)) if host else None
         self._release_contrib()
+        self._cbuf = None
         if L == 0 or k == 0:
             return res
-        buf = r.scratch("contrib", res.nbytes) if out is None else self._host_buffer(out)
-        r.launch("contribution", k, np.int32(k), np.int32(L), self._pos, self._nrm,
-                 self._light_pos, self._light_rot, self._light_grid, self._grids, buf, rows=L)
+        ok = np.ones(k, bool) if valid is None else np.ascontiguousarray(valid, dtype=bool)
+        buf = r.scratch("contrib", 4 * L * k) if out is None or not host else self._host_buffer(out)
+        r.launch("contribution", k, np.int32(k), np.int32(L), self._pos, self._nrm, self._light_pos,
+                 self._light_rot, self._light_grid, self._grids, r.upload("valid", ok.view(np.uint8)), buf,
+                 rows=L)
+        self._cbuf = buf
+        if not host:
+            return None
         if out is None:
             return r.read(buf, res)
-        # written in place into ``out``; mapped for the host (read and write: the bake zeroes the
-        # occluded pairs) until accumulate() hands the same memory back to the device
+        # written in place into ``out``, and mapped for the host until the next kernel uses it
         cl = r.cl
         arr, _ = cl.enqueue_map_buffer(r.queue, buf, cl.map_flags.READ | cl.map_flags.WRITE, 0, (L, k),
                                        np.float32, is_blocking=True)
         self._contrib = (arr, buf)
         return arr
+
+    def cull(self) -> np.ndarray:
+        """Positive pairs of the last contribution per block of :data:`PAIR_BLOCK` consecutive
+        light-major pairs, counted on the device: returns their running total (nb,) int64, i.e.
+        ends[b] = shadow rays of blocks 0..b; the rays of blocks [b0, b1) are then built by
+        :meth:`block_rays` in pair order. Culled pairs (zero contribution: back-facing, zero
+        candela, invalid sample) never get a ray."""
+        r = self.runner
+        n = self._k * self.pack.count
+        nb = -(-n // PAIR_BLOCK)
+        self._release_contrib()                  # the device reads the pairs from here on
+        if nb == 0 or self._cbuf is None:
+            self._ends = np.zeros(0, np.int64)
+            return self._ends
+        counts = np.empty(nb, np.int32)
+        cbuf = r.scratch("counts", counts.nbytes)
+        r.launch("count_pairs", nb, np.int32(n), np.int32(PAIR_BLOCK), self._cbuf, cbuf)
+        r.read(cbuf, counts)
+        ends = np.cumsum(counts, dtype=np.int64)
+        self._base = r.upload("ray_base", (ends - counts).astype(np.int32))
+        self._ends = ends
+        return ends
+
+    def block_rays(self, b0: int, b1: int, eps: float, out=None, shift=None):
+        """Shadow rays of the positive pairs in blocks [b0, b1) (after :meth:`cull`), in pair order.
+        Returns (codes (n,) int32 pair indices light * k + sample, origins (n, 3), unit directions
+        (n, 3), tfar (n,)) as :meth:`shadow_rays` builds them. ``out``: optional (origins,
+        directions, tfar, codes) arrays with room for n rays, filled and returned as views."""
+        r, k = self.runner, self._k
+        ends = self._ends
+        first = int(ends[b0 - 1]) if b0 > 0 else 0
+        n = int(ends[b1 - 1]) - first if b1 > b0 else 0
+        self._release_maps()
+        self._batch = None
+        if n == 0:
+            z = np.zeros((0, 3), np.float32)
+            return np.zeros(0, np.int32), z, z.copy(), np.zeros(0, np.float32)
+        if out is None:
+            out = (np.empty(3 * n, np.float32), np.empty(3 * n, np.float32), np.empty(n, np.float32),
+                   np.empty(n, np.int32))
+        bufs = [self._host_buffer(a) for a in out]
+        sh = np.zeros(4, np.float32)
+        if shift is not None:
+            sh[:3] = shift
+        r.launch("compact_pairs", b1 - b0, np.int32(b0), np.int32(b1 - b0), np.int32(PAIR_BLOCK),
+                 np.int32(k * self.pack.count), np.int32(first), self._cbuf, self._base, bufs[3])
+        r.launch("shadow_rays", n, np.int32(n), np.int32(k), np.float32(eps), sh, bufs[3], self._pos,
+                 self._geo, self._light_pos, *bufs[:3])
+        self._batch = (n, bufs[3])
+        org, dirs, tfar, codes = self._map_rays(bufs, n, 2, dtypes=(np.float32,) * 3 + (np.int32,))
+        return codes, org, dirs, tfar
+
+    def zero_occluded(self, occluded: np.ndarray) -> None:
+        """Zero, on the device, the pairs of the last :meth:`block_rays` batch whose ray is
+        blocked: ``occluded`` (n,) bool, one per ray of that batch."""
+        m = int(occluded.shape[0])
+        if m == 0 or self._cbuf is None or self._batch is None:
+            return
+        if m != self._batch[0]:
+            raise ValueError(f"occluded has {m} entries, the last batch {self._batch[0]} rays")
+        self._release_maps()                     # the kernel reads the batch's codes
+        self._release_contrib()
+        r = self.runner
+        r.launch("zero_pairs", m, np.int32(m), self._batch[1],
+                 r.upload("occluded", np.ascontiguousarray(occluded, dtype=bool).view(np.uint8)), self._cbuf)
 
     def _release_contrib(self):
         held = self._contrib
@@ -149,8 +253,9 @@ class OpenCLBackend:
     def shadow_rays(self, pairs: np.ndarray, eps: float, out=None, shift=None):
         """pairs : (n,) int32 light-major codes light * k + sample. Returns origins (n, 3), unit
         directions (n, 3) and tfar (n,), float32, metres, world (origins minus ``shift`` (3,) when
-        given). ``out``: optional (origins, directions, tfar) arrays with room for n rays, filled
-        and returned as views."""
+        given). ``out``: optional (origins, directions, tfar) float32 arrays with room for n rays,
+        filled and returned as views. The vectors are (n, 3) views of (3, n) structure-of-arrays
+        memory (not C-contiguous; numpy and embreex take any strides)."""
         r, n = self.runner, int(pairs.shape[0])
         org = _out_view(None if out is None else out[0], (n, 3))
         dirs = _out_view(None if out is None else out[1], (n, 3))
@@ -161,7 +266,7 @@ class OpenCLBackend:
         if out is not None:
             # the kernel writes straight into the caller's arrays (CL_MEM_USE_HOST_PTR; on a CPU
             # device no copy at all), which stay mapped for the host until the next call
-            bufs = [self._host_buffer(a) for a in out]
+            bufs = [self._host_buffer(a) for a in out[:3]]
         else:
             bufs = [r.scratch("org", org.nbytes), r.scratch("dir", dirs.nbytes), r.scratch("tfar", tfar.nbytes)]
         sh = np.zeros(4, np.float32)
@@ -171,15 +276,74 @@ class OpenCLBackend:
                  r.upload("pairs", pairs.astype(np.int32, copy=False)), self._pos, self._geo,
                  self._light_pos, *bufs)
         if out is None:
-            return r.read(bufs[0], org), r.read(bufs[1], dirs), r.read(bufs[2], tfar)
-        cl = r.cl
-        mapped = []
-        for buf, shape in zip(bufs, ((n, 3), (n, 3), (n,))):
-            arr, _ = cl.enqueue_map_buffer(r.queue, buf, cl.map_flags.READ, 0, shape, np.float32,
+            org3, dirs3 = np.empty((3, n), np.float32), np.empty((3, n), np.float32)
+            return r.read(bufs[0], org3).T, r.read(bufs[1], dirs3).T, r.read(bufs[2], tfar)
+        return self._map_rays(bufs, n, 2)
+
+    def inside(self, vis, n_rays: int, eps: float, out=None) -> np.ndarray:
+        """Which loaded samples are buried in geometry, (k,) bool: the rule and direction set of
+        ``vis.inside`` (visibility.py, the numpy twin), with rays built and back-face votes
+        counted in kernels and only the tracing left to ``vis`` (Embree closest hit).
+
+        vis : an EmbreeVisibility / BruteForceVisibility of the scene; eps : origin offset along
+        the geometric normal, metres; out : optional (origins, directions) float32 arrays of
+        (c, 3) rays each to build rays into (zero-copy), as for :meth:`shadow_rays`.
+        """
+        from .visibility import hemisphere_directions, majority_inside
+
+        r, k, n_rays = self.runner, self._k, int(n_rays)
+        if n_rays < 1:
+            raise ValueError(f"n_rays must be >= 1, got {n_rays}")
+        if k == 0 or vis.triangles.shape[0] == 0:
+            return np.zeros(k, bool)
+        if self._inside_dirs is None or self._inside_dirs[0] != n_rays:
+            self._inside_dirs = (n_rays, r.to_device(_f4(hemisphere_directions(n_rays).astype(np.float32))))
+        if self._faces is None or self._faces[0] is not vis:
+            self._faces = (vis, r.to_device(_f4(vis.face_normals.astype(np.float32))))
+        local, faces = self._inside_dirs[1], self._faces[1]
+        if out is None:
+            out = (np.empty((1 << 20) * 3, np.float32), np.empty((1 << 20) * 3, np.float32))
+        capacity = min(a.size // 3 for a in out[:2])
+        shift = np.zeros(4, np.float32)
+        shift[:3] = vis.centre
+
+        def back_hits(idx, j0, j1):
+            m = j1 - j0
+            counts = np.empty(idx.shape[0], np.int32)
+            step = max(1, capacity // m)
+            for a in range(0, idx.shape[0], step):
+                sel = idx[a:a + step]
+                n_sel = sel.shape[0]
+                self._release_maps()
+                bufs = [self._host_buffer(arr) for arr in out[:2]]
+                r.launch("inside_rays", n_sel, np.int32(n_sel), np.int32(m), np.int32(k), np.int32(j0), np.float32(eps), shift,
+                         r.upload("inside_sel", sel.astype(np.int32)), self._pos, self._geo, local,
+                         *bufs, rows=m)
+                org, dirs = self._map_rays(bufs, m * n_sel, 2)
+                prim = vis.closest_shifted(org, dirs)
+                votes = r.scratch("inside_votes", 4 * n_sel)
+                r.launch("inside_votes", n_sel, np.int32(n_sel), np.int32(m),
+                         r.upload("inside_prim", prim.astype(np.int32, copy=False)), bufs[1], faces, votes)
+                r.read(votes, counts[a:a + n_sel])
+            return counts
+
+        return majority_inside(k, n_rays, back_hits)
+
+    def _map_rays(self, bufs, n: int, vectors: int, dtypes=None) -> tuple:
+        """Map ray buffers for the host (read) until the next kernel writes them: the first
+        ``vectors`` hold (3, n) structure-of-arrays vectors, returned as (n, 3) views, the rest
+        (n,) scalars (float32 unless ``dtypes`` says otherwise)."""
+        cl, r = self.runner.cl, self.runner
+        mapped, views = [], []
+        for b, buf in enumerate(bufs):
+            shape = (3, n) if b < vectors else (n,)
+            dtype = np.float32 if dtypes is None else dtypes[b]
+            arr, _ = cl.enqueue_map_buffer(r.queue, buf, cl.map_flags.READ, 0, shape, dtype,
                                            is_blocking=True)
             mapped.append(arr)
+            views.append(arr.T if b < vectors else arr)
         self._maps = mapped
-        return tuple(mapped)
+        return tuple(views)
 
     def _host_buffer(self, array: np.ndarray):
         """A device buffer over ``array``'s memory (kept with the array, so its id stays unique)."""
@@ -196,9 +360,12 @@ class OpenCLBackend:
             arr.base.release(self.runner.queue)
         self._maps = []
 
-    def accumulate(self, start: np.ndarray, valid: np.ndarray, contrib: np.ndarray) -> np.ndarray:
+    def accumulate(self, start: np.ndarray, valid: np.ndarray, contrib: np.ndarray | None = None,
+                   weight: np.ndarray | None = None) -> np.ndarray:
         """start : (t+1,) int32 sample offsets per texel; valid : (k,) bool; contrib : (L, k)
-        float32 with occluded pairs zeroed. Returns (t, 4) float32: RGB lux, valid-sample count."""
+        float32 with occluded pairs zeroed, or None for the device's own (the last contribution
+        after zero_occluded); weight : (k,) float32 covered texel fraction per sample (None: 1).
+        Returns (t, 4) float32: RGB lux (mean over valid samples), sum of valid weights."""
         r = self.runner
         t = int(start.shape[0]) - 1
         out = np.empty((t, 4), np.float32)
@@ -206,14 +373,19 @@ class OpenCLBackend:
             return out
         buf = r.scratch("texels", out.nbytes)
         held = self._contrib
-        if held is not None and contrib is held[0]:
+        if contrib is None:
+            self._release_contrib()
+            contrib_buf = self._cbuf
+        elif held is not None and contrib is held[0]:
             self._release_contrib()      # unmapping makes the host's edits visible to the device
             contrib_buf = held[1]
         else:
             contrib_buf = r.upload("contrib_in", contrib)
+        w = np.ones(self._k, np.float32) if weight is None else np.asarray(weight, np.float32)
         r.launch("accumulate", t, np.int32(t), np.int32(self._k), np.int32(self.pack.count),
                  r.upload("start", start.astype(np.int32, copy=False)),
-                 r.upload("valid", valid.astype(np.uint8)), contrib_buf, self._rgb, buf)
+                 r.upload("valid", np.ascontiguousarray(valid, dtype=bool).view(np.uint8)),
+                 r.upload("weight", w), contrib_buf, self._rgb, buf)
         return r.read(buf, out)
 
 

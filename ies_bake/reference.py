@@ -3,9 +3,11 @@
 Used by the tests to hold the kernels to stated tolerances and by ``--device numpy``. The maths is
 written independently of the kernel source, from the same definitions:
 
-    contribution[l, s] = I_l(light_from_world_l (p_s - x_l)/r) * max(0, n_s . d) / r^2
+    contribution[l, s] = I_l(light_from_world_l (p_s - x_l)/r) * max(0, n_s . d) / r^2  (0 if not valid)
+    cull / block_rays: the positive pairs in light-major order, counted per PAIR_BLOCK block
     shadow ray: o = p + eps * sign(n_g . (x - p)) n_g, direction (x - o)/|x - o|, tfar = |x - o| - eps
-    accumulate[t] = sum over valid s in t of sum_l contrib[l, s] * rgb_l, divided by the valid count
+    accumulate[t] = sum over valid s in t of sum_l contrib[l, s] * rgb_l, divided by the valid count;
+                    coverage = sum of the valid samples' weights
 """
 from __future__ import annotations
 
@@ -31,11 +33,12 @@ class NumpyBackend:
         self._geo = np.asarray(geo_normals, np.float64)
         self._k = self._pos.shape[0]
 
-    def contribution(self, out=None) -> np.ndarray:
+    def contribution(self, out=None, valid=None, *, host=True) -> np.ndarray:
         from .irradiance import _out_view
 
         pack, p, n = self.pack, self._pos, self._nrm
         out = _out_view(out, (pack.count, self._k))
+        self._c = out
         out[...] = 0.0
         for l in range(pack.count):
             d = pack.position[l, :3].astype(np.float64) - p
@@ -51,7 +54,45 @@ class NumpyBackend:
             wl = w @ rot.T
             cand = pack.profile_grids[l].lookup(wl)
             out[l, ok] = cand * cosn[ok] / r2[ok]
+        if valid is not None:
+            out[:, ~np.asarray(valid, bool)] = 0.0
         return out
+
+    def cull(self):
+        from .irradiance import PAIR_BLOCK
+
+        flat = self._c.reshape(-1)
+        nb = -(-flat.shape[0] // PAIR_BLOCK)
+        pos = np.zeros(nb * PAIR_BLOCK, np.int64)
+        pos[:flat.shape[0]] = flat > 0
+        self._ends = np.cumsum(pos.reshape(nb, PAIR_BLOCK).sum(axis=1))
+        return self._ends
+
+    def block_rays(self, b0, b1, eps, out=None, shift=None):
+        from .irradiance import PAIR_BLOCK
+
+        flat = self._c.reshape(-1)
+        p0, p1 = b0 * PAIR_BLOCK, min(b1 * PAIR_BLOCK, flat.shape[0])
+        codes = (np.flatnonzero(flat[p0:p1] > 0) + p0).astype(np.int32)
+        self._codes = codes
+        org, dirs, tfar = self.shadow_rays(codes, eps, shift=shift)
+        if out is None:
+            return codes, org, dirs, tfar
+        from .irradiance import _out_view
+
+        n = codes.shape[0]
+        views = (_out_view(out[0], (n, 3)), _out_view(out[1], (n, 3)), _out_view(out[2], (n,)))
+        for v, x in zip(views, (org, dirs, tfar)):
+            v[...] = x
+        c = out[3].reshape(-1)[:n]
+        c[...] = codes
+        return (c,) + views
+
+    def zero_occluded(self, occluded):
+        occluded = np.asarray(occluded, bool)
+        if occluded.shape != self._codes.shape:
+            raise ValueError(f"occluded has {occluded.shape[0]} entries, the last batch {self._codes.shape[0]} rays")
+        self._c.reshape(-1)[self._codes[occluded].astype(np.int64)] = 0.0
 
     def shadow_rays(self, pairs, eps, out=None, shift=None):
         pairs = np.asarray(pairs, np.int64)
@@ -76,7 +117,12 @@ class NumpyBackend:
             v[...] = r
         return views
 
-    def accumulate(self, start, valid, contrib):
+    def inside(self, vis, n_rays, eps, out=None):
+        """Buried loaded samples, (k,) bool: ``vis.inside`` itself (the rule's definition)."""
+        return vis.inside(self._pos, self._geo, n_rays, offset=eps)
+
+    def accumulate(self, start, valid, contrib=None, weight=None):
+        contrib = self._c if contrib is None else contrib
         start = np.asarray(start, np.int64)
         t = start.shape[0] - 1
         out = np.zeros((t, 4), np.float32)
@@ -87,8 +133,10 @@ class NumpyBackend:
         per_sample[~v] = 0.0
         csum = np.concatenate([np.zeros((1, 3)), np.cumsum(per_sample, axis=0)])
         ccount = np.concatenate([[0], np.cumsum(v)])
+        w = np.ones(v.shape[0]) if weight is None else np.asarray(weight, np.float64)
+        cweight = np.concatenate([[0.0], np.cumsum(np.where(v, w, 0.0))])
         sums = csum[start[1:]] - csum[start[:-1]]
         counts = (ccount[start[1:]] - ccount[start[:-1]]).astype(np.float64)
         out[:, :3] = sums / np.where(counts > 0, counts, 1.0)[:, None]
-        out[:, 3] = counts
+        out[:, 3] = cweight[start[1:]] - cweight[start[:-1]]
         return out

@@ -27,10 +27,20 @@ import numpy as np
 # Rays per embreex call: large enough to amortise the ~1 us call overhead (>= 1k rays reach full
 # speed), small enough that the per-chunk float32 copies stay a few MB.
 _CHUNK_RAYS = 1 << 16
+# Chunks per worker thread in one traced call (see _chunk).
+_SPLITS = 4
 # Ray-triangle pairs per brute-force block (float64 temporaries of ~(pairs x 3 x 8) bytes each).
 _BRUTE_PAIRS = 1 << 18
 # Rays per inside() block (origins x n_rays), bounds the direction array.
 _INSIDE_RAYS = 1 << 20
+
+
+def _chunk(n: int, threads: int) -> int:
+    """Rays per traced chunk for a call of n rays: _SPLITS chunks per thread (at least
+    _CHUNK_RAYS rays each). One chunk per thread left a core idle at the end of every call while
+    the other finished its slower half (4 % of the trace time over a bake's calls); 4 per thread
+    balance it, and the hand-offs cost less than that."""
+    return max(_CHUNK_RAYS, -(-n // (threads * _SPLITS)))
 
 
 def scene_epsilon(scene) -> float:
@@ -110,6 +120,22 @@ def _check_rays(origins, directions, tfar=None):
     return o, d, t
 
 
+def majority_inside(n: int, n_rays: int, back_hits) -> np.ndarray:
+    """The inside rule of :meth:`_Visibility.inside` in two passes, (n,) bool: inside iff more than
+    ``n_rays / 2`` of a sample's rays hit a back face. ``back_hits(idx, j0, j1)`` returns the
+    back-face hit counts (len(idx),) of rays j0 .. j1 - 1 of the direction set for samples ``idx``
+    (int64). The first ceil(n_rays / 2) rays are cast for every sample; a sample with no back-face
+    hit among them cannot reach the majority, so only the others cast the rest. Exactly equivalent
+    to casting every ray, and most samples stop after the first pass."""
+    first = (n_rays + 1) // 2
+    all_idx = np.arange(n)
+    backs = np.asarray(back_hits(all_idx, 0, first), np.int64)
+    more = all_idx[backs > 0]
+    if first < n_rays and more.size:
+        backs[more] += np.asarray(back_hits(more, first, n_rays), np.int64)
+    return 2 * backs > n_rays
+
+
 class _Visibility:
     """Shared logic; subclasses provide ``_occluded_block`` and ``_closest_block``."""
 
@@ -154,10 +180,8 @@ class _Visibility:
         out = np.zeros(n, dtype=bool)
         if n == 0 or self.triangles.shape[0] == 0:
             return out
-        # one contiguous chunk per thread, as the raw Embree ceiling traces: smaller chunks cost
-        # ~10 % in task hand-offs and ray coherence at a bake's batch sizes
-        chunk = max(_CHUNK_RAYS, -(-n // self.threads))
-        self._run(lambda s: block(o[s], d[s], t[s], out, s), n, chunk)
+        chunk = _chunk(n, self.threads)
+        self.parallel(lambda s: block(o[s], d[s], t[s], out, s), n, chunk)
         return out
 
     def _occluded_shifted_block(self, o, d, t, out, s):
@@ -169,6 +193,22 @@ class _Visibility:
         self._closest_block(np.asarray(o, np.float64) + self.centre, d, out, slice(None))
         return out
 
+    def closest_shifted(self, origins, directions) -> np.ndarray:
+        """:meth:`closest` for float32 origins relative to :attr:`centre` (as the inside-ray
+        kernel writes them), traced in chunks on the worker threads; (n,) int32."""
+        o, d, _ = _check_rays(origins, directions)
+        n = o.shape[0]
+        self.rays_traced += n
+        out = np.full(n, -1, dtype=np.int32)
+        if n == 0 or self.triangles.shape[0] == 0:
+            return out
+
+        def work(s):
+            out[s] = self._closest_shifted(o[s], d[s])
+
+        self.parallel(work, n, _chunk(n, self.threads))
+        return out
+
     def closest(self, origins, directions) -> np.ndarray:
         """Closest-hit triangle index (into :attr:`triangles`) per ray, -1 for a miss; (n,) int64."""
         o, d, _ = _check_rays(origins, directions)
@@ -177,7 +217,7 @@ class _Visibility:
         out = np.full(n, -1, dtype=np.int64)
         if n == 0 or self.triangles.shape[0] == 0:
             return out
-        self._run(lambda s: self._closest_block(o[s], d[s], out, s), n)
+        self.parallel(lambda s: self._closest_block(o[s], d[s], out, s), n)
         return out
 
     def inside(self, origins, normals, n_rays: int, *, offset: float | None = None) -> np.ndarray:
@@ -196,9 +236,9 @@ class _Visibility:
         This is the back-face test of Unity's "backface tolerance", Bakery and Godot's
         LightmapperRD. Deterministic (no randomness).
 
-        Two passes, exactly equivalent to casting every ray: the first ceil(n/2) rays are cast
-        for all samples; a sample with no back-face hit among them cannot reach the majority,
-        so only the others cast the remaining rays. Most samples stop after the first pass.
+        Two passes, exactly equivalent to casting every ray (:func:`majority_inside`). The
+        OpenCL backend builds and scores the same rays in kernels
+        (``irradiance.OpenCLBackend.inside``); this is its numpy twin.
         """
         o, nrm, _ = _check_rays(origins, normals)
         n_rays = int(n_rays)
@@ -210,7 +250,6 @@ class _Visibility:
             return result
         eps = self.epsilon if offset is None else float(offset)
         local = hemisphere_directions(n_rays).astype(np.float32)
-        first = (n_rays + 1) // 2
         nrm64 = np.asarray(nrm, np.float64)
         nrm64 = nrm64 / np.maximum(np.linalg.norm(nrm64, axis=1, keepdims=True), 1e-30)
         # per sample once: offset origin in the tracer's recentred frame, float32 like the rays
@@ -243,20 +282,19 @@ class _Visibility:
                 facing = np.einsum("ij,ij->i", dirs, face32[prim])
                 counts[s] = (hit & (facing > 0.0)).reshape(-1, m).sum(axis=1)
 
-            self._run(work, idx.shape[0], block)
+            self.parallel(work, idx.shape[0], block)
             self.rays_traced += idx.shape[0] * m
             return counts
 
-        all_idx = np.arange(n)
-        backs = back_hits(all_idx, local[:first])
-        more = all_idx[backs > 0]
-        if first < n_rays and more.size:
-            backs[more] += back_hits(more, local[first:])
-        result[:] = 2 * backs > n_rays
+        result[:] = majority_inside(n, n_rays, lambda idx, j0, j1: back_hits(idx, local[j0:j1]))
         return result
 
     # -- helpers ------------------------------------------------------------------------------
-    def _run(self, work, n: int, chunk: int = _CHUNK_RAYS):
+    def parallel(self, work, n: int, chunk: int = _CHUNK_RAYS) -> None:
+        """Call ``work(slice)`` for consecutive slices of at most ``chunk`` of range(n) on the
+        worker threads (every core), returning when all are done; worker errors are re-raised.
+        For tracing, and for the bake's numpy passes over ray and pair arrays (numpy releases the
+        GIL in its inner loops, so they spread over the cores too)."""
         chunks = [slice(i, min(n, i + chunk)) for i in range(0, n, chunk)]
         if self.threads == 1 or len(chunks) == 1:
             for s in chunks:
@@ -290,8 +328,20 @@ class EmbreeVisibility(_Visibility):
         self._scene = None
         if self.triangles.shape[0]:
             self._scene = rtcs.EmbreeScene()
-            verts = np.ascontiguousarray((self.triangles - self.centre).astype(np.float32))
-            TriangleMesh(self._scene, verts)
+            # Indexed, with each instance's shared vertices: embreex copies vertices one by one,
+            # so a (F, 3, 3) triangle soup costs 3x the vertices (0.1 s at 80k triangles). The
+            # index order keeps primID = index into scene_triangles, and the float32 vertices are
+            # the soup's exactly (same float64 shift, same rounding).
+            verts, index = [], []
+            base = 0
+            for inst in scene.instances:
+                idx = np.asarray(inst.triangles).astype(np.int64)
+                if idx.size:
+                    verts.append(np.asarray(inst.positions, np.float64) - self.centre)
+                    index.append(idx + base)
+                    base += inst.positions.shape[0]
+            TriangleMesh(self._scene, np.ascontiguousarray(np.concatenate(verts), dtype=np.float32),
+                         np.ascontiguousarray(np.concatenate(index), dtype=np.int32))
             # Commit (BVH build) happens lazily on the first query; do it now, outside threads.
             z = np.zeros((1, 3), np.float32)
             self._scene.run(z, np.array([[0, 0, 1]], np.float32), dists=np.zeros(1, np.float32),

@@ -1,9 +1,12 @@
 /* ies_bake irradiance kernels. OpenCL C 1.2, float32 only, one code path for CPUs and GPUs.
  *
- * Frames and units: positions in metres (world), normals unit (world), as (n, 4) float arrays
- * (w unused) read with scalar loads. light_from_world is passed as three 4-float rows per light. Profile grids are octahedral maps of the light-frame sphere with a
- * one-cell border (see ies.py: ProfileGrid), concatenated in one float buffer; every light carries
- * (offset, R) into it. Candela in, lux out.
+ * Frames and units: positions in metres (world), normals unit (world). Per-sample vectors are
+ * structure-of-arrays, (3, k) floats (all x, then all y, then all z), so that consecutive
+ * work-items load consecutive floats: interleaved (k, 4) rows made the vectorised loop gather,
+ * which cost a third of the contribution kernel's time. Per-light records are (L, 4) rows
+ * (w unused); light_from_world is three 4-float rows per light. Profile grids are octahedral maps
+ * of the light-frame sphere with a one-cell border (see ies.py: ProfileGrid), concatenated in one
+ * float buffer; every light carries (offset, R) into it. Candela in, lux out.
  *
  * Layouts: per-(light, sample) arrays are light-major, index = light * n_samples + sample, so that
  * work-items (samples) of one light touch consecutive addresses and the host's compaction of
@@ -66,16 +69,18 @@ float grid_lookup(global const float *grid, int R, float wx, float wy, float wz)
 /* Unshadowed contribution per (light, sample), without the light's multiplier and colour:
  *     c = I_l(w) * max(0, n . d) / r^2         [lux per unit multiplier]
  * w = light_from_world * (p - x_l), the direction from the light to the sample in its frame.
- * Samples closer than 1e-6 m to a light get 0 (the point-light singularity).
+ * Samples closer than 1e-6 m to a light get 0 (the point-light singularity), and so do samples
+ * marked invalid (buried in geometry), so that culling drops their pairs.
  * 2-D range (sample, light): one pair per work-item and no data-dependent branch, so the
  * work-group loop over samples vectorises. */
 kernel void contribution(const int n_samples, const int n_lights,
-                         global const float *pos,         /* (k, 4) sample positions, metres */
-                         global const float *nrm,         /* (k, 4) unit shading normals */
+                         global const float *pos,         /* (3, k) sample positions, metres */
+                         global const float *nrm,         /* (3, k) unit shading normals */
                          global const float *light_pos,   /* (L, 4) light positions, metres */
                          global const float *light_rot,   /* (L, 3, 4) rows of light_from_world */
                          global const int *light_grid,    /* (L, 2) (offset, R) into grids */
                          global const float *grids,
+                         global const uchar *valid,       /* (k) 0 for samples the inside test dropped */
                          global float *out)               /* (L, k) light-major */
 {
     /* Scalar loads only: a float4 load is an instruction the loop vectoriser cannot widen. */
@@ -83,36 +88,60 @@ kernel void contribution(const int n_samples, const int n_lights,
     int l = get_global_id(1);
     if (i >= n_samples)
         return;
-    float dx = light_pos[4 * l] - pos[4 * i];
-    float dy = light_pos[4 * l + 1] - pos[4 * i + 1];
-    float dz = light_pos[4 * l + 2] - pos[4 * i + 2];
+    float dx = light_pos[4 * l] - pos[i];
+    float dy = light_pos[4 * l + 1] - pos[n_samples + i];
+    float dz = light_pos[4 * l + 2] - pos[2 * n_samples + i];
     float r2 = dx * dx + dy * dy + dz * dz;
     float inv_r = 1.0f / IB_SQRT(r2);
-    float cosn = (nrm[4 * i] * dx + nrm[4 * i + 1] * dy + nrm[4 * i + 2] * dz) * inv_r;
+    float cosn = (nrm[i] * dx + nrm[n_samples + i] * dy + nrm[2 * n_samples + i] * dz) * inv_r;
     global const float *m = light_rot + 12 * l;
     /* light -> sample is -d; the lookup needs only its direction, so no normalisation */
     float wx = -(m[0] * dx + m[1] * dy + m[2] * dz);
     float wy = -(m[4] * dx + m[5] * dy + m[6] * dz);
     float wz = -(m[8] * dx + m[9] * dy + m[10] * dz);
     float candela = grid_lookup(grids + light_grid[2 * l], light_grid[2 * l + 1], wx, wy, wz);
-    out[l * n_samples + i] = (cosn > 0.0f && r2 > 1e-12f) ? candela * cosn * inv_r * inv_r : 0.0f;
+    out[l * n_samples + i] = (cosn > 0.0f && r2 > 1e-12f && valid[i]) ? candela * cosn * inv_r * inv_r : 0.0f;
 }
 
-/* Shadow rays for the pairs that survived culling. pair[q] = light * n_samples + sample.
+/* One shadow ray, for light l and sample s, written at index q of (3, n) / (n) outputs.
  * Origin: sample offset by eps along the geometric normal, on the side facing the light (Embree's
  * tnear is 0, so the ray must not start on its own surface). The ray ends eps short of the light,
  * so a light mounted flush on a surface is not shadowed by that surface.
- * Outputs are packed float triples (not float3, which is 16 bytes) for embreex's (n, 3) arrays;
- * origins are written relative to ``shift`` (the tracer's recentred frame, which keeps float32
- * precision in scenes far from the origin) so the tracer needs no per-ray conversion. */
+ * Outputs are structure-of-arrays (3, n) floats, which embreex reads as transposed (n, 3) views
+ * (it takes any strides); packed (n, 3) rows made every store a scatter. Origins are written
+ * relative to ``shift`` (the tracer's recentred frame, which keeps float32 precision in scenes far
+ * from the origin) so the tracer needs no per-ray conversion. */
+inline __attribute__((always_inline))
+void shadow_ray(int l, int s, int q, int n, int n_samples, float eps, float4 shift,
+                global const float *pos, global const float *geo, global const float *light_pos,
+                global float *org, global float *dir, global float *tfar)
+{
+    float px = pos[s], py = pos[n_samples + s], pz = pos[2 * n_samples + s];
+    float gx = geo[s], gy = geo[n_samples + s], gz = geo[2 * n_samples + s];
+    float xx = light_pos[4 * l], xy = light_pos[4 * l + 1], xz = light_pos[4 * l + 2];
+    float side = (gx * (xx - px) + gy * (xy - py) + gz * (xz - pz)) >= 0.0f ? eps : -eps;
+    float ox = px + side * gx, oy = py + side * gy, oz = pz + side * gz;
+    float dx = xx - ox, dy = xy - oy, dz = xz - oz;
+    float len = IB_SQRT(dx * dx + dy * dy + dz * dz);
+    float inv = 1.0f / len;
+    org[q] = ox - shift.x;
+    org[n + q] = oy - shift.y;
+    org[2 * n + q] = oz - shift.z;
+    dir[q] = dx * inv;
+    dir[n + q] = dy * inv;
+    dir[2 * n + q] = dz * inv;
+    tfar[q] = IB_FMAX(len - eps, 0.0f);
+}
+
+/* Shadow rays for a list of pair codes, pair[q] = light * n_samples + sample. */
 kernel void shadow_rays(const int n_pairs, const int n_samples, const float eps,
                         const float4 shift,             /* subtracted from origins (tracer's frame) */
                         global const int *pair,
-                        global const float *pos,        /* (k, 4) */
-                        global const float *geo,        /* (k, 4) unit geometric normals */
+                        global const float *pos,        /* (3, k) */
+                        global const float *geo,        /* (3, k) unit geometric normals */
                         global const float *light_pos,  /* (L, 4) */
-                        global float *org,              /* (n, 3) */
-                        global float *dir,              /* (n, 3) */
+                        global float *org,              /* (3, n) */
+                        global float *dir,              /* (3, n) */
                         global float *tfar)             /* (n) */
 {
     int q = get_global_id(0);
@@ -125,29 +154,68 @@ kernel void shadow_rays(const int n_pairs, const int n_samples, const float eps,
     int s = code - l * n_samples;
     l = s < 0 ? l - 1 : (s >= n_samples ? l + 1 : l);
     s = code - l * n_samples;
-    float px = pos[4 * s], py = pos[4 * s + 1], pz = pos[4 * s + 2];
-    float gx = geo[4 * s], gy = geo[4 * s + 1], gz = geo[4 * s + 2];
-    float xx = light_pos[4 * l], xy = light_pos[4 * l + 1], xz = light_pos[4 * l + 2];
-    float side = (gx * (xx - px) + gy * (xy - py) + gz * (xz - pz)) >= 0.0f ? eps : -eps;
-    float ox = px + side * gx, oy = py + side * gy, oz = pz + side * gz;
-    float dx = xx - ox, dy = xy - oy, dz = xz - oz;
-    float len = IB_SQRT(dx * dx + dy * dy + dz * dz);
-    float inv = 1.0f / len;
-    org[3 * q] = ox - shift.x;
-    org[3 * q + 1] = oy - shift.y;
-    org[3 * q + 2] = oz - shift.z;
-    dir[3 * q] = dx * inv;
-    dir[3 * q + 1] = dy * inv;
-    dir[3 * q + 2] = dz * inv;
-    tfar[q] = IB_FMAX(len - eps, 0.0f);
+    shadow_ray(l, s, q, n_pairs, n_samples, eps, shift, pos, geo, light_pos, org, dir, tfar);
+}
+
+/* Culling on the device: the number of positive (light, sample) pairs in each block of ``block``
+ * consecutive light-major pairs. The host's exclusive scan of these counts places each block's
+ * rays, so culling and ray building never go through a host-side index list. */
+kernel void count_pairs(const int n_pairs, const int block,
+                        global const float *contrib,    /* (L * k) */
+                        global int *counts)             /* (ceil(L * k / block)) */
+{
+    int b = get_global_id(0);
+    int p0 = b * block;
+    if (p0 >= n_pairs)
+        return;
+    int p1 = min(p0 + block, n_pairs);
+    int c = 0;
+    for (int p = p0; p < p1; ++p)
+        c += contrib[p] > 0.0f ? 1 : 0;
+    counts[b] = c;
+}
+
+/* The positive pairs of blocks b0 .. b0 + n_blocks - 1, in pair order: block b's pair indices go
+ * to code[base[b] - first ...]. One work-item per block; the rays are then built from ``code`` by
+ * shadow_rays, whose one-ray-per-work-item loop vectorises (building rays here, behind the
+ * data-dependent branch, measured 2.5x slower). */
+kernel void compact_pairs(const int b0, const int n_blocks, const int block, const int n_pairs,
+                          const int first,
+                          global const float *contrib,  /* (L * k) */
+                          global const int *base,       /* (ceil(L * k / block)) exclusive scan */
+                          global int *code)             /* (rays of the blocks) */
+{
+    int w = get_global_id(0);
+    if (w >= n_blocks)
+        return;
+    int b = b0 + w;
+    int p0 = b * block;
+    int p1 = min(p0 + block, n_pairs);
+    int q = base[b] - first;
+    for (int p = p0; p < p1; ++p) {
+        if (contrib[p] > 0.0f)
+            code[q++] = p;
+    }
+}
+
+/* Occluded pairs contribute nothing: contrib[code[q]] = 0 for the rays q of a batch that Embree
+ * found blocked. */
+kernel void zero_pairs(const int n, global const int *code, global const uchar *occluded,
+                       global float *contrib)
+{
+    int q = get_global_id(0);
+    if (q < n && occluded[q])
+        contrib[code[q]] = 0.0f;
 }
 
 /* Per-texel irradiance: mean over the texel's valid samples of sum_l contrib * (multiplier * colour).
  * Samples are sorted by texel; texel t owns samples [start[t], start[t+1]). Occluded pairs were
- * zeroed by the host. out[t] = (R, G, B) lux and the number of valid samples. */
+ * zeroed (zero_pairs). out[t] = (R, G, B) lux and the coverage: the sum of the valid samples'
+ * weights (covered texel fractions). */
 kernel void accumulate(const int n_texels, const int n_samples, const int n_lights,
                        global const int *start,         /* (t + 1) */
                        global const uchar *valid,       /* (k) */
+                       global const float *weight,      /* (k) covered fraction per sample */
                        global const float *contrib,     /* (L, k) */
                        global const float *light_rgb,   /* (L, 4) multiplier * colour */
                        global float *out)               /* (t, 4) */
@@ -157,11 +225,12 @@ kernel void accumulate(const int n_texels, const int n_samples, const int n_ligh
         return;
     int s0 = start[t];
     int s1 = start[t + 1];
-    float r = 0.0f, g = 0.0f, b = 0.0f, count = 0.0f;
+    float r = 0.0f, g = 0.0f, b = 0.0f, count = 0.0f, cover = 0.0f;
     for (int s = s0; s < s1; ++s) {
         if (!valid[s])
             continue;
         count += 1.0f;
+        cover += weight[s];
         for (int l = 0; l < n_lights; ++l) {
             float c = contrib[l * n_samples + s];
             r += c * light_rgb[4 * l];
@@ -173,5 +242,65 @@ kernel void accumulate(const int n_texels, const int n_samples, const int n_ligh
     out[4 * t] = r * inv;
     out[4 * t + 1] = g * inv;
     out[4 * t + 2] = b * inv;
-    out[4 * t + 3] = count;
+    out[4 * t + 3] = cover;
+}
+
+/* Inside-test rays (see visibility.inside for the rule): for listed samples sel[i] and directions
+ * j0 .. j0 + m - 1 of the fixed hemisphere set, a ray from the sample offset eps along its unit
+ * geometric normal, in the tangent frame of Duff et al. 2017 around that normal (the same frame
+ * and direction set as the numpy twin). 2-D range (i, j); rays are stored direction-major,
+ * q = j * n_sel + i, so consecutive rays share a direction and start at neighbouring samples
+ * (coherent for Embree). Origins relative to ``shift``, as for shadow rays. */
+kernel void inside_rays(const int n_sel, const int m, const int n_samples, const int j0, const float eps,
+                        const float4 shift,
+                        global const int *sel,          /* (n_sel) sample indices */
+                        global const float *pos,        /* (3, k) */
+                        global const float *geo,        /* (3, k) unit geometric normals */
+                        global const float *hemi,       /* (n_rays, 4) directions around +Z */
+                        global float *org,              /* (3, m * n_sel) */
+                        global float *dir)              /* (3, m * n_sel) */
+{
+    int i = get_global_id(0);
+    int j = get_global_id(1);
+    if (i >= n_sel)
+        return;
+    int s = sel[i];
+    float nx = geo[s], ny = geo[n_samples + s], nz = geo[2 * n_samples + s];
+    float sg = nz >= 0.0f ? 1.0f : -1.0f;
+    float a = -1.0f / (sg + nz);
+    float b = nx * ny * a;
+    float tx = 1.0f + sg * nx * nx * a, ty = sg * b, tz = -sg * nx;
+    float bx = b, by = sg + ny * ny * a, bz = -ny;
+    float la = hemi[4 * (j0 + j)], lb = hemi[4 * (j0 + j) + 1], lc = hemi[4 * (j0 + j) + 2];
+    int q = j * n_sel + i;
+    int n = m * n_sel;
+    org[q] = pos[s] + eps * nx - shift.x;
+    org[n + q] = pos[n_samples + s] + eps * ny - shift.y;
+    org[2 * n + q] = pos[2 * n_samples + s] + eps * nz - shift.z;
+    dir[q] = tx * la + bx * lb + nx * lc;
+    dir[n + q] = ty * la + by * lb + ny * lc;
+    dir[2 * n + q] = tz * la + bz * lb + nz * lc;
+}
+
+/* Back-face votes of the m rays of each listed sample: a ray whose closest hit (prim >= 0) is a
+ * triangle seen from behind (dot(ray, face normal) > 0) votes "inside". */
+kernel void inside_votes(const int n_sel, const int m,
+                         global const int *prim,        /* (m * n_sel) closest-hit triangle or -1 */
+                         global const float *dir,       /* (3, m * n_sel) */
+                         global const float *face,      /* (F, 4) unit face normals */
+                         global int *votes)             /* (n_sel) */
+{
+    int i = get_global_id(0);
+    if (i >= n_sel)
+        return;
+    int count = 0;
+    int n = m * n_sel;
+    for (int j = 0; j < m; ++j) {
+        int q = j * n_sel + i;
+        int f = prim[q];
+        if (f >= 0 && dir[q] * face[4 * f] + dir[n + q] * face[4 * f + 1]
+                          + dir[2 * n + q] * face[4 * f + 2] > 0.0f)
+            count += 1;
+    }
+    votes[i] = count;
 }
