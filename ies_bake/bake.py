@@ -21,7 +21,7 @@ import json
 import math
 import time
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -321,6 +321,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
     helper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ies_bake-helper")
     vis = None
     bar = None
+    exits = ExitStack()
     try:
         vis_job = None
         if settings.shadows or settings.inside_rays > 0:
@@ -338,7 +339,12 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
 
             pack = pack_lights(scene.lights, grid_for)
         with stages("kernel_build"):
-            backend = make_backend(pack, settings.device)
+            runner = None
+            if settings.device != "numpy":
+                from .runner import pooled_runner
+
+                runner = exits.enter_context(pooled_runner(settings.device))
+            backend = make_backend(pack, settings.device, runner=runner)
         sizes = [lightmap_size(inst, settings) for inst in scene.instances]
         bands = _bands(scene, sizes, settings, stages, helper)
         first = next(bands, None)              # rasterised here, while the helper builds the BVH
@@ -370,10 +376,10 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
             bar.close()
         if vis is not None:
             vis.close()
+        exits.close()
     totals = run.totals
 
     kernel_times = {}
-    runner = getattr(backend, "runner", None)
     if runner is not None:
         kernel_times = {"build": runner.times.build_seconds, **runner.times.kernel_seconds}
 
@@ -399,7 +405,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
         "rays": totals["rays"], "inside_rays": totals["inside_rays"],
         "samples": totals["samples"], "invalid_samples": totals["invalid_samples"],
         "tiles": totals["tiles"], "shadow_bias_m": eps,
-        "device": backend.description,
+        "device": {**backend.description, "program_reused": bool(runner is not None and runner.reused)},
         "kernel_seconds": kernel_times,
         "seconds": {**stages.seconds, "total": time.perf_counter() - t_start},
         "cpu_seconds": {**stages.cpu_seconds, "total": time.process_time() - c_start},

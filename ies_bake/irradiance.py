@@ -399,10 +399,11 @@ def _out_view(out: np.ndarray | None, shape: tuple) -> np.ndarray:
     return out.reshape(-1)[:size].reshape(shape)
 
 
-def make_backend(pack: LightsPack, device: str = "auto"):
-    """``device == "numpy"`` gives the numpy twin, anything else an OpenCL device selector."""
+def make_backend(pack: LightsPack, device: str = "auto", runner: Runner | None = None):
+    """``device == "numpy"`` gives the numpy twin, anything else an OpenCL device selector
+    (``runner``: an existing Runner for it, e.g. from runner.pooled_runner)."""
     if device == "numpy":
         from .reference import NumpyBackend
 
         return NumpyBackend(pack)
-    return OpenCLBackend(pack, device)
+    return OpenCLBackend(pack, device, runner=runner)

@@ -6,7 +6,9 @@ kernels through a :class:`Runner`.
 from __future__ import annotations
 
 import os
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -141,6 +143,7 @@ class Runner:
             raise RuntimeError(f"OpenCL build of {kernel_dir()} failed:\n{exc}") from exc
         self.kernels = {k.function_name: k for k in self.program.all_kernels()}
         self.times.build_seconds = time.perf_counter() - t0
+        self.reused = False          # True when pooled_runner hands it to a later bake
 
     @property
     def description(self) -> dict:
@@ -202,6 +205,39 @@ class Runner:
             evt = knl(self.queue, (gsize,), (LOCAL_SIZE,), *args)
         evt.wait()
         self.times.add(name, (evt.profile.end - evt.profile.start) * 1e-9)
+
+
+#: Idle runners per device selector, kept for the process's later bakes (see pooled_runner).
+_POOL: dict[str, list] = {}
+_POOL_LOCK = threading.Lock()
+
+
+@contextmanager
+def pooled_runner(device_spec: str = "auto"):
+    """A :class:`Runner` for ``device_spec``, held exclusively until the block exits and then
+    kept for the next bake in this process: creating the context and building the program costs
+    0.05-0.1 s (from PoCL's binary cache), which an editor or engine that re-bakes in one process
+    pays once. Concurrent bakes each get their own runner. Its timers restart at zero
+    (build_seconds stays 0 when the program was already built)."""
+    with _POOL_LOCK:
+        idle = _POOL.setdefault(device_spec, [])
+        runner = idle.pop() if idle else None
+    if runner is None:
+        runner = Runner(device_spec)
+    else:
+        runner.times = KernelTimes()
+        runner.reused = True
+    try:
+        yield runner
+    finally:
+        with _POOL_LOCK:
+            _POOL.setdefault(device_spec, []).append(runner)
+
+
+def release_pooled_runners() -> None:
+    """Drop the idle pooled runners (their contexts and scratch buffers)."""
+    with _POOL_LOCK:
+        _POOL.clear()
 
 
 def pocl_env_defaults() -> None:
