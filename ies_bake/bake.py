@@ -110,25 +110,25 @@ def lightmap_size(instance, settings: BakeSettings) -> tuple[int, int]:
 
 def _tiles(pixel: np.ndarray, limit: int):
     """Split samples sorted by pixel into [a, b) runs of <= limit samples at texel boundaries
-    (a texel larger than the limit is kept whole)."""
+    (a texel larger than the limit is kept whole). Yields (a, b, starts): starts (t,) int64 are
+    the offsets, relative to a, of the tile's texels' first samples."""
     k = pixel.shape[0]
     if k == 0:
         return
     starts = np.flatnonzero(np.r_[True, pixel[1:] != pixel[:-1]])
-    a = 0
+    a, i0 = 0, 0
     while a < k:
         b = a + limit
         if b >= k:
-            yield a, k
+            yield a, k, starts[i0:] - a
             return
         # last texel start <= b, so the tile ends on a boundary
-        j = np.searchsorted(starts, b, side="right") - 1
-        cut = int(starts[j])
-        if cut <= a:  # one texel holds more than `limit` samples
-            nxt = np.searchsorted(starts, a, side="right")
-            cut = int(starts[nxt]) if nxt < starts.shape[0] else k
-        yield a, cut
-        a = cut
+        j = int(np.searchsorted(starts, b, side="right")) - 1
+        if int(starts[j]) <= a:  # one texel holds more than `limit` samples
+            j = i0 + 1
+        cut = int(starts[j]) if j < starts.shape[0] else k
+        yield a, cut, starts[i0:j] - a
+        a, i0 = cut, j
 
 
 def _lux_stats(img: np.ndarray, cov: np.ndarray) -> dict:
@@ -233,8 +233,8 @@ def _bake_bands(run: _Run, scene, sizes, bands) -> list:
         current.counts["overlap"] += int(tex.overlap_samples)
         with run.stages("tiles"):
             tiles = list(_tiles(tex.pixel, run.tile_limit))
-        for a, b in tiles:
-            _bake_tile(run, tex, a, b, current.img, current.cov, current.counts)
+        for a, b, starts in tiles:
+            _bake_tile(run, tex, a, b, starts, current.img, current.cov, current.counts)
         if run.bar is not None:
             run.bar.update((r1 - r0) * current.W)
     if current is not None:
@@ -242,9 +242,10 @@ def _bake_bands(run: _Run, scene, sizes, bands) -> list:
     return results
 
 
-def _bake_tile(run: _Run, tex, a: int, b: int, img: np.ndarray, cov: np.ndarray, counts: dict) -> None:
-    """Samples [a, b) of a band (whole texels): inside test, contribution, cull, shadows,
-    accumulation into ``img`` (H*W, 3) / ``cov`` (H*W,)."""
+def _bake_tile(run: _Run, tex, a: int, b: int, starts: np.ndarray, img: np.ndarray, cov: np.ndarray,
+               counts: dict) -> None:
+    """Samples [a, b) of a band (whole texels, whose first samples are at a + ``starts``): inside
+    test, contribution, cull, shadows, accumulation into ``img`` (H*W, 3) / ``cov`` (H*W,)."""
     settings, stages, backend, vis, totals = run.settings, run.stages, run.backend, run.vis, run.totals
     L, eps = run.lights, run.eps
     totals["tiles"] += 1
@@ -284,7 +285,6 @@ def _bake_tile(run: _Run, tex, a: int, b: int, img: np.ndarray, cov: np.ndarray,
             done = int(ends[b1 - 1])
             b0 = b1
     with stages("accumulate"):
-        starts = np.flatnonzero(np.r_[True, pixel[1:] != pixel[:-1]])
         start = np.r_[starts, k].astype(np.int32)
         e = backend.accumulate(start, valid, weight=weight)
         texel = pixel[starts]

@@ -29,7 +29,9 @@ class BakeSettings:
           S gives S x S stratified sub-samples per texel; 1 is exactly the texel centre.
       inside_rays : int
           Rays per sample used to detect samples buried inside geometry (most hits are back
-          faces); such samples are excluded from the mean and the coverage. 0 disables.
+          faces); such samples are excluded from the mean and the coverage. 0 disables. A
+          sample is cleared after ceil(n/2) rays without a back-face hit, so the cost is about
+          n/2 closest-hit rays per sample.
       shadows : bool
           Trace Embree occlusion rays. False gives unshadowed direct irradiance.
       shadow_bias : float or None
@@ -41,7 +43,8 @@ class BakeSettings:
           "auto" (first OpenCL CPU device, PoCL preferred), "numpy" (the reference twin), or an
           OpenCL selector "PLATFORM[:DEVICE]" (indices or case-insensitive name substrings).
       tile_size : int
-          Texel samples processed per tile; bounds peak memory. Results do not depend on it.
+          Texel samples processed per tile (at most 2^24 / lights); bounds peak memory, 33 MB
+          of contributions at 32 lights by default. Results do not depend on it.
       threads : int or None
           Threads for Embree tracing; None uses every core.
       profile_resolution : int
@@ -72,7 +75,7 @@ class BakeSettings:
     shadows: bool = True
     shadow_bias: float | None = None
     device: str = "auto"
-    tile_size: int = 65536
+    tile_size: int = 262144
     threads: int | None = None
     profile_resolution: int = 256
     half: bool = False

@@ -180,3 +180,20 @@ def test_later_bakes_reuse_the_pooled_program_with_identical_results():
     assert second.report["kernel_seconds"]["build"] == 0.0
     assert np.array_equal(first.instances[0].irradiance, second.instances[0].irradiance)
     assert np.array_equal(first.instances[0].coverage, second.instances[0].coverage)
+
+
+@pytest.mark.parametrize("limit", [1, 3, 7, 64, 10_000])
+def test_tiles_cut_at_texel_boundaries_with_their_texel_starts(limit):
+    from ies_bake.bake import _tiles
+
+    rng = np.random.default_rng(limit)
+    runs = rng.integers(1, 9, size=300)                   # samples per texel, texels ascending
+    pixel = np.repeat(np.sort(rng.choice(10_000, runs.size, replace=False)), runs)
+    firsts = np.r_[0, np.cumsum(runs)[:-1]]
+    tiles = list(_tiles(pixel, limit))
+    assert tiles[0][0] == 0 and tiles[-1][1] == pixel.size
+    for (a, b, starts), nxt in zip(tiles, tiles[1:] + [(pixel.size, None, None)]):
+        assert b == nxt[0] and b > a
+        assert a in firsts and (b in firsts or b == pixel.size)
+        assert b - a <= limit or np.unique(pixel[a:b]).size == 1
+        assert np.array_equal(starts, firsts[(firsts >= a) & (firsts < b)] - a)
