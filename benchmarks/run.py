@@ -119,7 +119,7 @@ class Mode:
     point_repeat_below_s: float = 20.0
 
 
-_BASE = {"triangles": 80_000, "lights": 8, "resolution": 512, "samples": 1, "tile_size": 65536}
+_BASE = {"triangles": 80_000, "lights": 8, "resolution": 512, "samples": 1, "tile_size": 262144}
 
 MODES = {
     "full": Mode(
@@ -138,7 +138,7 @@ MODES = {
         scaling={"lightmap_size": ("resolution", [256, 1024, 4096], {"lights": 32}),
                  "lights": ("lights", [1, 8, 32], {}),
                  "triangles": ("triangles", [1_000, 100_000], {}),
-                 "tile_size": ("tile_size", [16384, 65536], {})},
+                 "tile_size": ("tile_size", [65536, 262144], {})},
         point_timeout_s=300.0),
     "smoke": Mode(
         "smoke", repeats=1, shadow_triangles=2_000, shadow_lights=2, shadow_resolution=48, shadow_samples=1,

@@ -1,11 +1,16 @@
 """The bake: the only module that knows the order of the stages.
 
     Scene --layout--> lightmap sizes
-          --raster.rasterize (bands of rows)--> Texels, split into tiles at texel boundaries
-          --visibility.inside--> valid samples (buried samples excluded, as Bakery/Lightmass do)
-          --contribution kernel--> (L, k) unshadowed lux per unit multiplier
-          --cull zero pairs--> (back-facing, zero candela, invalid sample; dark lights never packed)
-          --shadow_rays kernel + Embree occlusion--> occluded pairs zeroed
+          --raster.Rasterizer (bands of rows, the next one on a helper thread)--> Texels,
+            split into tiles at texel boundaries
+          per tile, the samples uploaded once and every (L, k) array kept on the device:
+          --inside_rays kernel + Embree closest hit + inside_votes kernel--> valid samples
+            (buried samples excluded, as Bakery/Lightmass do; visibility.inside is the rule)
+          --contribution kernel--> (L, k) unshadowed lux per unit multiplier, 0 if invalid
+          --count_pairs kernel--> zero pairs culled (back-facing, zero candela, invalid sample;
+            dark lights never packed), the rest placed by a host prefix sum
+          --compact_pairs + shadow_rays kernels, Embree occlusion, zero_pairs kernel-->
+            occluded pairs zeroed, in batches of rays
           --accumulate kernel--> per-texel mean RGB lux, coverage from sample weights
           --dilate--> gutter texels within the padding
     write_outputs: EXR per instance, PNG previews, baked glTF, report.json (all atomic)
@@ -179,7 +184,12 @@ def _bands(scene, sizes, settings: BakeSettings, stages: _Stages, helper: Thread
     jobs = []
     for i, (W, H) in enumerate(sizes):
         band = max(1, settings.tile_size // max(1, W * S * S))
-        jobs += [(i, r0, min(H, r0 + band)) for r0 in range(0, H, band)]
+        # the very first band is a quarter band: nothing else can start before it exists
+        r0 = 0
+        while r0 < H:
+            r1 = min(H, r0 + (max(1, band // 4) if not jobs else band))
+            jobs.append((i, r0, r1))
+            r0 = r1
     prepared: dict[int, Rasterizer] = {}
 
     def rasterise(j):            # never runs on two threads at once: job j + 1 starts after job j

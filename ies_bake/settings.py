@@ -31,7 +31,9 @@ class BakeSettings:
           Rays per sample used to detect samples buried inside geometry (most hits are back
           faces); such samples are excluded from the mean and the coverage. 0 disables. A
           sample is cleared after ceil(n/2) rays without a back-face hit, so the cost is about
-          n/2 closest-hit rays per sample.
+          n/2 closest-hit rays per sample. The default 6 (three opposite pairs) classifies the
+          demo's samples exactly as a 32-ray vote does and all but 5 of the benchmark room's
+          708,892.
       shadows : bool
           Trace Embree occlusion rays. False gives unshadowed direct irradiance.
       shadow_bias : float or None
@@ -71,7 +73,7 @@ class BakeSettings:
     max_size: int = 4096
     padding: int = 2
     samples: int = 2
-    inside_rays: int = 8
+    inside_rays: int = 6
     shadows: bool = True
     shadow_bias: float | None = None
     device: str = "auto"

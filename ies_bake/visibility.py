@@ -73,13 +73,25 @@ def offset_origins(positions, geo_normals, directions=None, eps: float = 1e-5) -
 
 
 def hemisphere_directions(n_rays: int) -> np.ndarray:
-    """Fixed spherical-Fibonacci set of ``n_rays`` unit directions over the +Z hemisphere,
-    (n_rays, 3) float64, equal solid angle each (z uniform in (0, 1))."""
-    i = np.arange(n_rays, dtype=np.float64)
-    z = 1.0 - (i + 0.5) / n_rays
+    """Fixed set of ``n_rays`` unit directions over the +Z hemisphere, (n_rays, 3) float64, equal
+    solid angle each, in azimuthally opposite pairs: ray 2i + 1 is ray 2i turned by 180 degrees
+    about +Z (pair i at z = 1 - (i + 1/2) / pairs, azimuths by the golden angle); an odd count adds
+    the pole last. So every plane through +Z leaves at most half the rays on one side: a one-sided
+    wall standing on the surface can never collect a strict majority of back-face hits, whatever
+    its azimuth (a spherical-Fibonacci set does not promise that). The highest pairs come first,
+    so the first ceil(n/2) rays, the inside test's first pass, stay spread around the normal."""
+    n_rays = int(n_rays)
+    pairs = n_rays // 2
+    i = np.arange(pairs, dtype=np.float64)
+    z = 1.0 - (i + 0.5) / max(pairs, 1)
     r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
     phi = i * (np.pi * (3.0 - np.sqrt(5.0)))       # golden angle
-    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+    a = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+    b = a * np.array([-1.0, -1.0, 1.0])
+    out = np.stack([a, b], axis=1).reshape(-1, 3)
+    if n_rays % 2:
+        out = np.concatenate([out, [[0.0, 0.0, 1.0]]])
+    return out
 
 
 def _frames(normals: np.ndarray):
@@ -232,7 +244,8 @@ class _Visibility:
         n_rays / 2, a strict majority of all rays. So a texel under a box standing on the floor,
         or inside a wall that pokes through another, is inside (every ray meets a back face),
         while a texel in an open or closed room is not, and neither is a floor texel beside a
-        one-sided wall that shows it its back (at most half the hemisphere sees that wall).
+        one-sided wall that shows it its back: the direction set puts at most half its rays on
+        either side of any plane through the normal, so such a wall never gets a majority.
         This is the back-face test of Unity's "backface tolerance", Bakery and Godot's
         LightmapperRD. Deterministic (no randomness).
 

@@ -170,7 +170,32 @@ def test_hemisphere_directions_are_unit_and_cover_the_hemisphere():
     d = hemisphere_directions(64)
     assert np.allclose(np.linalg.norm(d, axis=1), 1.0)
     assert d[:, 2].min() > 0
-    assert np.allclose(d.mean(axis=0), [0, 0, 0.5], atol=0.03)     # uniform: mean z = 1/2
+    assert np.allclose(d.mean(axis=0), [0, 0, 0.5], atol=1e-12)    # equal solid angle: mean z = 1/2
+    assert len(hemisphere_directions(7)) == 7 and np.allclose(hemisphere_directions(7)[-1], [0, 0, 1])
+
+
+@pytest.mark.parametrize("n", [2, 4, 5, 6, 8, 16])
+def test_no_plane_through_the_normal_holds_a_strict_majority_of_directions(n):
+    d = hemisphere_directions(n)
+    for phi in np.linspace(0, np.pi, 721):
+        side = d[:, 0] * np.cos(phi) + d[:, 1] * np.sin(phi)
+        assert max((side > 0).sum(), (side < 0).sum()) <= n // 2
+
+
+@pytest.mark.parametrize("n", [4, 6, 8])
+@pytest.mark.parametrize("azimuth", np.linspace(0, 2 * np.pi, 13)[:-1])
+def test_floor_beside_a_wall_of_any_azimuth_is_not_inside(n, azimuth):
+    """Two coincident opposite-facing quads (a zero-thickness two-sided wall) standing on the floor
+    through the sample's neighbourhood: whichever copy a ray hits first, at most half the rays can
+    meet the wall, so no floor point beside it is buried."""
+    c, s_ = np.cos(azimuth), np.sin(azimuth)
+    along, base = np.array([c, s_, 0.0]), np.array([-s_, c, 0.0]) * 0.02
+    floor = quad([-5, -5, 0], [10, 0, 0], [0, 10, 0])
+    w1 = quad(base - 3 * along, 6 * along, [0, 0, 2])
+    w2 = quad(base + 3 * along, -6 * along, [0, 0, 2])
+    vis = EmbreeVisibility(make_scene(floor, w1, w2))
+    p = np.array([[0.0, 0.0, 0.0], [0.3 * s_, -0.3 * c, 0.0]])
+    assert not vis.inside(p, np.tile([0.0, 0.0, 1.0], (2, 1)), n).any()
 
 
 @pytest.mark.parametrize("cls", BACKENDS)
