@@ -491,9 +491,12 @@ def bench_shadow(mode: Mode, threads: int) -> tuple[dict, dict, dict]:
 # ------------------------------------------------------------------------------------------------
 # 2: irradiance kernel vs numpy, kernel build cold / cached
 
-def kernel_inputs(n_samples: int, n_lights: int, resolution: int):
+def kernel_inputs(n_samples: int, n_lights: int, resolution: int, layout: str = "tile"):
     """A LightsPack of ``n_lights`` room lights (demo profiles, octahedral grid R = ``resolution``)
-    and ``n_samples`` texel samples of the benchmark room, strided over the whole atlas."""
+    and ``n_samples`` texel samples of the benchmark room: ``layout`` "tile" takes a contiguous run
+    of the atlas's samples in texel order (from its middle), as a bake's tiles are; "strided"
+    spreads them evenly over the whole atlas (neighbouring samples far apart, so the profile
+    lookups scatter: a pessimistic diagnostic)."""
     from ies_bake.irradiance import pack_lights
     from ies_bake.raster import rasterize
 
@@ -510,18 +513,23 @@ def kernel_inputs(n_samples: int, n_lights: int, resolution: int):
     side = 64
     while True:
         tex = rasterize(inst, side, side, 1)
-        if tex.positions.shape[0] >= n_samples:
+        if tex.positions.shape[0] >= 2 * n_samples:
             break
         side *= 2
-    pick = np.linspace(0, tex.positions.shape[0] - 1, n_samples).astype(np.int64)
+    k = tex.positions.shape[0]
+    if layout == "tile":
+        pick = np.arange((k - n_samples) // 2, (k - n_samples) // 2 + n_samples)
+    else:
+        pick = np.linspace(0, k - 1, n_samples).astype(np.int64)
     return pack, tex.positions[pick], tex.normals[pick], tex.geo_normals[pick]
 
 
-def bench_kernel(mode: Mode) -> dict:
+def _time_kernel(mode: Mode, layout: str) -> dict:
     from ies_bake.irradiance import OpenCLBackend
     from ies_bake.reference import NumpyBackend
 
-    pack, pos, nrm, geo = kernel_inputs(mode.kernel_samples, mode.kernel_lights, mode.kernel_profile_resolution)
+    pack, pos, nrm, geo = kernel_inputs(mode.kernel_samples, mode.kernel_lights, mode.kernel_profile_resolution,
+                                        layout)
     cl = OpenCLBackend(pack)
     cl.load_samples(pos, nrm, geo)
     ref = cl.contribution()                 # warm-up: PoCL generates the work-group code on first launch
@@ -551,6 +559,7 @@ def bench_kernel(mode: Mode) -> dict:
     peak = float(np.max(expect)) if expect.size else 0.0
     k, n = median(ksecs), median(nsecs)
     return {
+        "layout": layout,
         "samples": int(pos.shape[0]), "lights": pack.count, "profile_resolution": mode.kernel_profile_resolution,
         "pairs": int(pos.shape[0]) * pack.count,
         "kernel_seconds": k, "kernel_seconds_repeats": ksecs,
@@ -562,6 +571,14 @@ def bench_kernel(mode: Mode) -> dict:
         "max_abs_diff_over_peak": float(np.max(np.abs(ref.astype(np.float64) - expect)) / peak) if peak > 0 else 0.0,
         "peak_lux": peak,
     }
+
+
+def bench_kernel(mode: Mode) -> dict:
+    """Section 2 on a tile-like contiguous run of samples (the headline), plus the same on a
+    strided subset under ``strided``."""
+    out = _time_kernel(mode, "tile")
+    out["strided"] = _time_kernel(mode, "strided")
+    return out
 
 
 def probe_build() -> dict:

@@ -127,16 +127,26 @@ def test_end_to_end_rates(run):
 
 
 def test_kernel_against_numpy(run):
-    k = run[0]["kernel"]
-    assert (k["samples"], k["lights"]) == (SMOKE.kernel_samples, SMOKE.kernel_lights)
-    assert k["pairs"] == k["samples"] * k["lights"]
-    # both backends received the same inputs: the kernel is the numpy twin within float32 rounding
-    assert k["peak_lux"] > 0 and k["max_abs_diff_over_peak"] < 1e-3
-    assert close(k["kernel_seconds"], statistics.median(k["kernel_seconds_repeats"]))
-    assert close(k["numpy_seconds"], statistics.median(k["numpy_seconds_repeats"]))
-    assert close(k["kernel_vs_numpy_speedup"], k["numpy_seconds"] / k["kernel_seconds"])
-    assert close(k["kernel_pairs_per_second"], k["pairs"] / k["kernel_seconds"])
-    assert k["kernel_call_wall_seconds"] > 0
+    top = run[0]["kernel"]
+    assert top["layout"] == "tile" and top["strided"]["layout"] == "strided"
+    for k in (top, top["strided"]):
+        assert (k["samples"], k["lights"]) == (SMOKE.kernel_samples, SMOKE.kernel_lights)
+        assert k["pairs"] == k["samples"] * k["lights"]
+        # both backends received the same inputs: the kernel is the numpy twin within float32 rounding
+        assert k["peak_lux"] > 0 and k["max_abs_diff_over_peak"] < 1e-3
+        assert close(k["kernel_seconds"], statistics.median(k["kernel_seconds_repeats"]))
+        assert close(k["numpy_seconds"], statistics.median(k["numpy_seconds_repeats"]))
+        assert close(k["kernel_vs_numpy_speedup"], k["numpy_seconds"] / k["kernel_seconds"])
+        assert close(k["kernel_pairs_per_second"], k["pairs"] / k["kernel_seconds"])
+        assert k["kernel_call_wall_seconds"] > 0
+
+
+def test_kernel_inputs_layouts():
+    """"tile" is one contiguous run of texel-ordered samples; "strided" spans the whole atlas."""
+    _, tile, _, _ = bench.kernel_inputs(512, 2, 16, "tile")
+    _, strided, _, _ = bench.kernel_inputs(512, 2, 16, "strided")
+    step = lambda p: np.linalg.norm(np.diff(p.astype(np.float64), axis=0), axis=1)   # noqa: E731
+    assert np.median(step(tile)) < 0.5 * np.median(step(strided))
 
 
 def test_build_probe_sums(run):
