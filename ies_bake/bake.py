@@ -167,9 +167,13 @@ class _Run:
                                                   "samples": 0, "invalid_samples": 0, "tiles": 0})
 
     def __post_init__(self):
-        # Host buffers reused by every tile: fresh multi-megabyte arrays cost a page fault per 4 KiB.
-        self.ray_bufs = (np.empty(RAY_BATCH * 3, np.float32), np.empty(RAY_BATCH * 3, np.float32),
-                         np.empty(RAY_BATCH, np.float32), np.empty(RAY_BATCH, np.int32))
+        # Ray arrays reused by every tile (and, with a pooled OpenCL runner, by later bakes):
+        # fresh multi-megabyte arrays cost a page fault per 4 KiB.
+        runner = getattr(self.backend, "runner", None)
+        new = (lambda name, n, dtype: runner.host_array(name, n, dtype)) if runner is not None else \
+            (lambda name, n, dtype: np.empty(n, dtype))
+        self.ray_bufs = (new("ray_org", RAY_BATCH * 3, np.float32), new("ray_dir", RAY_BATCH * 3, np.float32),
+                         new("ray_tfar", RAY_BATCH, np.float32), new("ray_code", RAY_BATCH, np.int32))
 
 
 def _bands(scene, sizes, settings: BakeSettings, stages: _Stages, helper: ThreadPoolExecutor):

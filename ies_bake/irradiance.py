@@ -104,14 +104,11 @@ class OpenCLBackend:
         self._grids = r.to_device(pack.grids)
         self._rgb = r.to_device(pack.rgb)
         self._k = 0
-        # zero-copy state: device buffers over caller arrays (by id, kept with the array), the ray
-        # arrays mapped for the host until the next shadow_rays call, and the mapped contribution
-        # (array, buffer) held until accumulate hands it back to the device
-        self._host_buffers: dict[int, tuple] = {}
+        # zero-copy state: the ray arrays mapped for the host until the next kernel writes them,
+        # and the mapped contribution (array, buffer) held until a kernel uses it
         self._maps: list = []
         self._contrib = None
         self._cbuf = None                # device buffer of the last contribution
-        self._soa_host: dict[str, np.ndarray] = {}   # host memory of the sample buffers
         self._ends = np.zeros(0, np.int64)
         self._base = None
         self._batch = None               # (rays, device buffer of their pair codes) of the last batch
@@ -135,12 +132,7 @@ class OpenCLBackend:
         place (CL_MEM_USE_HOST_PTR), kept per ``name`` and grown as needed, filled through a map
         so no upload copies it a second time."""
         cl, r = self.runner.cl, self.runner
-        host = self._soa_host.get(name)
-        if host is None or host.size < 3 * k:
-            if host is not None:
-                self._host_buffers.pop(id(host), None)
-            host = self._soa_host[name] = np.empty(max(3 * k + (3 * k) // 4, 3), np.float32)
-        buf = self._host_buffer(host)
+        buf = self._host_buffer(r.host_array(f"samples_{name}", max(3 * k, 3), np.float32))
         if k:
             view, _ = cl.enqueue_map_buffer(r.queue, buf, cl.map_flags.WRITE_INVALIDATE_REGION, 0, (3, k),
                                             np.float32, is_blocking=True)
@@ -346,14 +338,8 @@ class OpenCLBackend:
         return tuple(views)
 
     def _host_buffer(self, array: np.ndarray):
-        """A device buffer over ``array``'s memory (kept with the array, so its id stays unique)."""
-        cache = self._host_buffers
-        hit = cache.get(id(array))
-        if hit is None or hit[0] is not array:
-            cl = self.runner.cl
-            buf = cl.Buffer(self.runner.context, cl.mem_flags.READ_WRITE | cl.mem_flags.USE_HOST_PTR, hostbuf=array)
-            hit = cache[id(array)] = (array, buf)
-        return hit[1]
+        """A device buffer over ``array``'s memory (see Runner.host_buffer)."""
+        return self.runner.host_buffer(array)
 
     def _release_maps(self) -> None:
         for arr in self._maps:

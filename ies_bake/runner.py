@@ -135,6 +135,8 @@ class Runner:
         )
         self.times = KernelTimes()
         self._scratch: dict[str, object] = {}
+        self._host: dict[str, np.ndarray] = {}
+        self._host_bufs: dict[int, tuple] = {}
         t0 = time.perf_counter()
         options = [f"-DLOCAL_SIZE={LOCAL_SIZE}", "-cl-mad-enable", "-cl-no-signed-zeros"]
         try:
@@ -181,6 +183,30 @@ class Runner:
             size = max(int(nbytes * 1.25), 4)
             buf = self.cl.Buffer(self.context, self.cl.mem_flags.READ_WRITE, size=size)
             self._scratch[name] = buf
+        return buf
+
+    def host_array(self, name: str, size: int, dtype) -> np.ndarray:
+        """A 1-D host array of at least ``size`` elements kept under ``name`` for the runner's life
+        (so across the bakes of a pooled runner): fresh multi-megabyte arrays cost a page fault
+        per 4 KiB on first touch. Grows by 25 % when too small; contents are undefined."""
+        arr = self._host.get(name)
+        if arr is None or arr.size < size or arr.dtype != np.dtype(dtype):
+            if arr is not None:
+                self._host_bufs.pop(id(arr), None)
+            arr = self._host[name] = np.empty(max(int(size * 1.25), 1), dtype)
+        return arr
+
+    def host_buffer(self, array: np.ndarray):
+        """A device buffer over ``array``'s memory (CL_MEM_USE_HOST_PTR: no copy on a CPU device).
+        Cached for the runner's own :meth:`host_array` arrays; a caller's array gets a fresh one
+        (a pooled runner must not keep callers' arrays alive)."""
+        hit = self._host_bufs.get(id(array))
+        if hit is not None and hit[0] is array:
+            return hit[1]
+        cl = self.cl
+        buf = cl.Buffer(self.context, cl.mem_flags.READ_WRITE | cl.mem_flags.USE_HOST_PTR, hostbuf=array)
+        if any(a is array for a in self._host.values()):
+            self._host_bufs[id(array)] = (array, buf)
         return buf
 
     def upload(self, name: str, array: np.ndarray):
