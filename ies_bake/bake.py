@@ -291,10 +291,14 @@ def _bake_tile(run: _Run, tex, a: int, b: int, starts: np.ndarray, img: np.ndarr
             b1 = max(b0 + 1, int(np.searchsorted(ends, done + RAY_BATCH, side="right")))
             with stages("shadow_rays"):
                 codes, org, dirs, tfar = backend.block_rays(b0, b1, eps, out=run.ray_bufs, shift=vis.centre)
+                flat = backend.map_contribution()
+
+            def zero(s, occluded, codes=codes, flat=flat):
+                # on the tracing thread, right after its chunk: occluded pairs contribute nothing
+                flat[codes[s][occluded]] = 0.0
+
             with stages("trace"):
-                occ = vis.occluded_shifted(org, dirs, tfar)
-            with stages("apply"):
-                backend.zero_occluded(occ)
+                vis.occluded_shifted(org, dirs, tfar, each=zero)
             totals["rays"] += codes.shape[0]
             done = int(ends[b1 - 1])
             b0 = b1

@@ -154,7 +154,12 @@ class OpenCLBackend:
         if L == 0 or k == 0:
             return res
         ok = np.ones(k, bool) if valid is None else np.ascontiguousarray(valid, dtype=bool)
-        buf = r.scratch("contrib", 4 * L * k) if out is None or not host else self._host_buffer(out)
+        if not host:      # host memory the device works in place, for map_contribution
+            buf = self._host_buffer(r.host_array("contrib", L * k, np.float32))
+        elif out is None:
+            buf = r.scratch("contrib", 4 * L * k)
+        else:
+            buf = self._host_buffer(out)
         r.launch("contribution", k, np.int32(k), np.int32(L), self._pos, self._nrm, self._light_pos,
                  self._light_rot, self._light_grid, self._grids, r.upload("valid", ok.view(np.uint8)), buf,
                  rows=L)
@@ -168,6 +173,22 @@ class OpenCLBackend:
         arr, _ = cl.enqueue_map_buffer(r.queue, buf, cl.map_flags.READ | cl.map_flags.WRITE, 0, (L, k),
                                        np.float32, is_blocking=True)
         self._contrib = (arr, buf)
+        return arr
+
+    def map_contribution(self) -> np.ndarray:
+        """The last contribution as a writable host view, (L * k,) float32 light-major, valid until
+        the next kernel runs (every method that launches one takes it back): the bake zeroes
+        occluded pairs through it from the tracing threads. Requires ``contribution(host=False)``
+        or ``out=`` (host memory); a scratch result is copied to the host instead."""
+        r, n = self.runner, self._k * self.pack.count
+        if self._contrib is not None:
+            return self._contrib[0].reshape(-1)
+        if self._cbuf is None or n == 0:
+            return np.zeros(0, np.float32)
+        cl = r.cl
+        arr, _ = cl.enqueue_map_buffer(r.queue, self._cbuf, cl.map_flags.READ | cl.map_flags.WRITE, 0, (n,),
+                                       np.float32, is_blocking=True)
+        self._contrib = (arr, self._cbuf)
         return arr
 
     def cull(self) -> np.ndarray:
@@ -202,6 +223,7 @@ class OpenCLBackend:
         first = int(ends[b0 - 1]) if b0 > 0 else 0
         n = int(ends[b1 - 1]) - first if b1 > b0 else 0
         self._release_maps()
+        self._release_contrib()                  # compact_pairs reads it
         self._batch = None
         if n == 0:
             z = np.zeros((0, 3), np.float32)

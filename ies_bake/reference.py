@@ -88,6 +88,9 @@ class NumpyBackend:
         c[...] = codes
         return (c,) + views
 
+    def map_contribution(self):
+        return self._c.reshape(-1)
+
     def zero_occluded(self, occluded):
         occluded = np.asarray(occluded, bool)
         if occluded.shape != self._codes.shape:

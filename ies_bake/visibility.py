@@ -179,21 +179,28 @@ class _Visibility:
         hit at 0 <= t <= tfar."""
         return self._occlusion(origins, directions, tfar, self._occluded_block)
 
-    def occluded_shifted(self, origins, directions, tfar) -> np.ndarray:
+    def occluded_shifted(self, origins, directions, tfar, *, each=None) -> np.ndarray:
         """:meth:`occluded` for origins already given relative to :attr:`centre` (float32, as the
         shadow-ray kernel writes them). The bake's fast path: no per-ray conversion, and the
-        arrays may be used as scratch by the tracer."""
-        return self._occlusion(origins, directions, tfar, self._occluded_shifted_block)
+        arrays may be used as scratch by the tracer. ``each(s, occluded)``, if given, runs on the
+        worker thread right after the chunk ``s`` (a slice of the rays) is traced, with that
+        chunk's (m,) bool answers: the bake zeroes the occluded pairs there, in parallel."""
+        return self._occlusion(origins, directions, tfar, self._occluded_shifted_block, each)
 
-    def _occlusion(self, origins, directions, tfar, block) -> np.ndarray:
+    def _occlusion(self, origins, directions, tfar, block, each=None) -> np.ndarray:
         o, d, t = _check_rays(origins, directions, tfar)
         n = o.shape[0]
         self.rays_traced += n
         out = np.zeros(n, dtype=bool)
         if n == 0 or self.triangles.shape[0] == 0:
             return out
-        chunk = _chunk(n, self.threads)
-        self.parallel(lambda s: block(o[s], d[s], t[s], out, s), n, chunk)
+
+        def work(s):
+            block(o[s], d[s], t[s], out, s)
+            if each is not None:
+                each(s, out[s])
+
+        self.parallel(work, n, _chunk(n, self.threads))
         return out
 
     def _occluded_shifted_block(self, o, d, t, out, s):
