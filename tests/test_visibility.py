@@ -277,3 +277,30 @@ def test_occluded_shifted_equals_occluded(cls):
     got = vis.occluded_shifted(shifted, d, tfar.copy())
     assert 0.05 < ref.mean() < 0.95
     assert (got != ref).sum() <= 2          # float32 rounding of the shift may flip a grazing ray
+
+
+def test_occluded_shifted_hands_every_chunk_to_each_once():
+    """The per-chunk callback (the bake zeroes occluded pairs in it) sees every ray exactly once,
+    with the same answers the call returns, also when the rays span several chunks."""
+    from ies_bake.visibility import _CHUNK_RAYS
+
+    floor = quad([-5, -5, 0], [10, 0, 0], [0, 10, 0])
+    vis = EmbreeVisibility(make_scene(box([-1, -1, 0.5], [1, 1, 1.5]), floor), threads=2)
+    rng = np.random.default_rng(2)
+    n = 3 * _CHUNK_RAYS + 17
+    world = rng.uniform([-4, -4, 2.0], [4, 4, 3], (n, 3))
+    o = (world - vis.centre).astype(np.float32)
+    d = np.tile(np.float32([0, 0, -1]), (n, 1))
+    tfar = (world[:, 2] - 0.1).astype(np.float32)           # stop above the floor
+    seen = np.zeros(n, np.int64)
+    answers = np.zeros(n, bool)
+
+    def each(s, occluded):
+        seen[s] += 1
+        answers[s] = occluded
+
+    got = vis.occluded_shifted(o, d, tfar, each=each)
+    assert np.all(seen == 1) and np.array_equal(answers, got)
+    under_box = (np.abs(world[:, 0]) < 1) & (np.abs(world[:, 1]) < 1)
+    assert np.array_equal(got, under_box)        # only the box (x, y in [-1, 1]) is in the way
+    vis.close()
