@@ -308,7 +308,7 @@ class OpenCLBackend:
         r, k, n_rays = self.runner, self._k, int(n_rays)
         if n_rays < 1:
             raise ValueError(f"n_rays must be >= 1, got {n_rays}")
-        if k == 0 or vis.triangles.shape[0] == 0:
+        if k == 0 or vis.n_triangles == 0:
             return np.zeros(k, bool)
         if self._inside_dirs is None or self._inside_dirs[0] != n_rays:
             self._inside_dirs = (n_rays, r.to_device(_f4(hemisphere_directions(n_rays).astype(np.float32))))

@@ -106,6 +106,23 @@ def _frames(normals: np.ndarray):
     return t, bt
 
 
+def scene_mesh(scene) -> tuple[np.ndarray, np.ndarray]:
+    """Every instance's world mesh concatenated: positions (V, 3) float64 metres and triangles
+    (F, 3) int64 into them (CCW = front), in :func:`scene_triangles` order. Instances without
+    triangles contribute nothing."""
+    pos, idx, base = [], [], 0
+    for inst in scene.instances:
+        t = np.asarray(inst.triangles).astype(np.int64)
+        if t.size:
+            p = np.asarray(inst.positions, np.float64)
+            pos.append(p)
+            idx.append(t.reshape(-1, 3) + base)
+            base += p.shape[0]
+    if not pos:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+    return np.concatenate(pos), np.concatenate(idx)
+
+
 def scene_triangles(scene) -> np.ndarray:
     """Every instance's world triangles concatenated, (F, 3, 3) float64 metres (CCW = front)."""
     tris = []
@@ -152,17 +169,26 @@ class _Visibility:
     """Shared logic; subclasses provide ``_occluded_block`` and ``_closest_block``."""
 
     def __init__(self, scene, threads: int | None):
-        self.triangles = scene_triangles(scene)                  # (F, 3, 3) float64 world
-        e1 = self.triangles[:, 1] - self.triangles[:, 0]
-        e2 = self.triangles[:, 2] - self.triangles[:, 0]
-        g = np.cross(e1, e2)
-        gl = np.linalg.norm(g, axis=1, keepdims=True)
+        # From the indexed mesh, not the (F, 3, 3) soup: a third of the memory traffic, and this
+        # setup runs while the bake is waiting for it.
+        self.positions, self.indices = scene_mesh(scene)        # (V, 3) float64, (F, 3) int64
+        self.n_triangles = int(self.indices.shape[0])
+        self._triangles = None
+        p = self.positions
+        c0, c1, c2 = (p[self.indices[:, j]] for j in range(3))
+        e1, e2 = c1 - c0, c2 - c0
+        g = np.empty_like(e1)                                    # np.cross, term by term
+        g[:, 0] = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
+        g[:, 1] = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
+        g[:, 2] = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+        gl = np.sqrt(np.einsum("ij,ij->i", g, g))[:, None]
         self.face_normals = np.divide(g, gl, out=np.zeros_like(g), where=gl > 0)   # (F, 3) unit
         self._face_normals32 = self.face_normals.astype(np.float32)
-        if self.triangles.shape[0]:
-            lo = self.triangles.reshape(-1, 3).min(axis=0)
-            hi = self.triangles.reshape(-1, 3).max(axis=0)
-            self.centre = 0.5 * (lo + hi)
+        if self.n_triangles:
+            used = np.zeros(p.shape[0], bool)                    # the bounds of the triangles' corners
+            used[self.indices.reshape(-1)] = True
+            q = p[used]
+            self.centre = 0.5 * (q.min(axis=0) + q.max(axis=0))
         else:
             self.centre = np.zeros(3)
         self.epsilon = scene_epsilon(scene)
@@ -171,6 +197,13 @@ class _Visibility:
         self.threads = max(1, int(threads or 1))
         self.rays_traced = 0
         self._pool = None
+
+    @property
+    def triangles(self) -> np.ndarray:
+        """(F, 3, 3) float64 world triangles (the :func:`scene_triangles` soup), built on first use."""
+        if self._triangles is None:
+            self._triangles = self.positions[self.indices]
+        return self._triangles
 
     # -- public interface ---------------------------------------------------------------------
     def occluded(self, origins, directions, tfar) -> np.ndarray:
@@ -192,7 +225,7 @@ class _Visibility:
         n = o.shape[0]
         self.rays_traced += n
         out = np.zeros(n, dtype=bool)
-        if n == 0 or self.triangles.shape[0] == 0:
+        if n == 0 or self.n_triangles == 0:
             return out
 
         def work(s):
@@ -219,7 +252,7 @@ class _Visibility:
         n = o.shape[0]
         self.rays_traced += n
         out = np.full(n, -1, dtype=np.int32)
-        if n == 0 or self.triangles.shape[0] == 0:
+        if n == 0 or self.n_triangles == 0:
             return out
 
         def work(s):
@@ -234,7 +267,7 @@ class _Visibility:
         n = o.shape[0]
         self.rays_traced += n
         out = np.full(n, -1, dtype=np.int64)
-        if n == 0 or self.triangles.shape[0] == 0:
+        if n == 0 or self.n_triangles == 0:
             return out
         self.parallel(lambda s: self._closest_block(o[s], d[s], out, s), n)
         return out
@@ -266,7 +299,7 @@ class _Visibility:
             raise ValueError(f"n_rays must be >= 1, got {n_rays}")
         n = o.shape[0]
         result = np.zeros(n, dtype=bool)
-        if n == 0 or self.triangles.shape[0] == 0:
+        if n == 0 or self.n_triangles == 0:
             return result
         eps = self.epsilon if offset is None else float(offset)
         local = hemisphere_directions(n_rays).astype(np.float32)
@@ -346,22 +379,14 @@ class EmbreeVisibility(_Visibility):
         from embreex import rtcore_scene as rtcs           # optional backend: fail late, loudly
         from embreex.mesh_construction import TriangleMesh
         self._scene = None
-        if self.triangles.shape[0]:
+        if self.n_triangles:
             self._scene = rtcs.EmbreeScene()
             # Indexed, with each instance's shared vertices: embreex copies vertices one by one,
             # so a (F, 3, 3) triangle soup costs 3x the vertices (0.1 s at 80k triangles). The
             # index order keeps primID = index into scene_triangles, and the float32 vertices are
             # the soup's exactly (same float64 shift, same rounding).
-            verts, index = [], []
-            base = 0
-            for inst in scene.instances:
-                idx = np.asarray(inst.triangles).astype(np.int64)
-                if idx.size:
-                    verts.append(np.asarray(inst.positions, np.float64) - self.centre)
-                    index.append(idx + base)
-                    base += inst.positions.shape[0]
-            TriangleMesh(self._scene, np.ascontiguousarray(np.concatenate(verts), dtype=np.float32),
-                         np.ascontiguousarray(np.concatenate(index), dtype=np.int32))
+            TriangleMesh(self._scene, np.ascontiguousarray(self.positions - self.centre, dtype=np.float32),
+                         np.ascontiguousarray(self.indices, dtype=np.int32))
             # Commit (BVH build) happens lazily on the first query; do it now, outside threads.
             z = np.zeros((1, 3), np.float32)
             self._scene.run(z, np.array([[0, 0, 1]], np.float32), dists=np.zeros(1, np.float32),
@@ -413,7 +438,7 @@ class BruteForceVisibility(_Visibility):
         return np.where(hit, t, np.inf)
 
     def _blocks(self, n):
-        step = max(1, _BRUTE_PAIRS // max(1, self.triangles.shape[0]))
+        step = max(1, _BRUTE_PAIRS // max(1, self.n_triangles))
         return range(0, n, step), step
 
     def _occluded_block(self, o, d, t, out, s):
