@@ -65,11 +65,12 @@ scenes = _load_scenes()
 SCHEMA_VERSION = 1
 #: Prefix of the one stdout line a child process answers with (anything else it prints is ignored).
 RESULT_TAG = "IES_BAKE_BENCH_RESULT "
-#: Stages whose sum is the bake's shadow stage: culling zero pairs, building rays, tracing them,
-#: zeroing the occluded pairs -- everything between the contribution and the accumulation.
-SHADOW_STAGES = ("cull", "shadow_rays", "trace", "apply")
+#: Stages whose sum is the bake's shadow stage: culling zero pairs, building rays, tracing them
+#: (the tracing threads also zero the occluded pairs) -- everything between the contribution and
+#: the accumulation.
+SHADOW_STAGES = ("cull", "shadow_rays", "trace")
 STAGES = ("load", "profiles", "kernel_build", "bvh_build", "rasterise", "tiles", "inside", "contribution",
-          "cull", "shadow_rays", "trace", "apply", "accumulate", "dilate")
+          "cull", "shadow_rays", "trace", "accumulate", "dilate")
 #: The issue's memory limit for the 4096^2, 32-light bake: 4 GB = 4e9 bytes, in MiB.
 RSS_LIMIT_MIB = 4e9 / 2**20
 
