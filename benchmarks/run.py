@@ -133,7 +133,7 @@ MODES = {
                  "tile_size": ("tile_size", [4096, 16384, 65536, 262144, 1048576], {"resolution": 1024})},
         point_timeout_s=900.0),
     "quick": Mode(
-        "quick", repeats=3, shadow_triangles=80_000, shadow_lights=32, shadow_resolution=512, shadow_samples=2,
+        "quick", repeats=5, shadow_triangles=80_000, shadow_lights=32, shadow_resolution=512, shadow_samples=2,
         kernel_samples=65536, kernel_lights=32, kernel_profile_resolution=256, demo_repeats=1,
         scaling_base=_BASE,
         scaling={"lightmap_size": ("resolution", [256, 1024, 4096], {"lights": 32}),
