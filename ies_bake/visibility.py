@@ -248,28 +248,26 @@ class _Visibility:
     def closest_shifted(self, origins, directions) -> np.ndarray:
         """:meth:`closest` for float32 origins relative to :attr:`centre` (as the inside-ray
         kernel writes them), traced in chunks on the worker threads; (n,) int32."""
-        o, d, _ = _check_rays(origins, directions)
-        n = o.shape[0]
-        self.rays_traced += n
-        out = np.full(n, -1, dtype=np.int32)
-        if n == 0 or self.n_triangles == 0:
-            return out
-
-        def work(s):
-            out[s] = self._closest_shifted(o[s], d[s])
-
-        self.parallel(work, n, _chunk(n, self.threads))
-        return out
+        return self._closest(origins, directions, shifted=True)
 
     def closest(self, origins, directions) -> np.ndarray:
         """Closest-hit triangle index (into :attr:`triangles`) per ray, -1 for a miss; (n,) int64."""
+        return self._closest(origins, directions, shifted=False)
+
+    def _closest(self, origins, directions, *, shifted: bool) -> np.ndarray:
         o, d, _ = _check_rays(origins, directions)
         n = o.shape[0]
         self.rays_traced += n
-        out = np.full(n, -1, dtype=np.int64)
+        out = np.full(n, -1, dtype=np.int32 if shifted else np.int64)
         if n == 0 or self.n_triangles == 0:
             return out
-        self.parallel(lambda s: self._closest_block(o[s], d[s], out, s), n)
+        if shifted:
+            def work(s):
+                out[s] = self._closest_shifted(o[s], d[s])
+        else:
+            def work(s):
+                self._closest_block(o[s], d[s], out, s)
+        self.parallel(work, n, _chunk(n, self.threads) if shifted else _CHUNK_RAYS)
         return out
 
     def inside(self, origins, normals, n_rays: int, *, offset: float | None = None) -> np.ndarray:
