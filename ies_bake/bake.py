@@ -9,8 +9,8 @@
           --contribution kernel--> (L, k) unshadowed lux per unit multiplier, 0 if invalid
           --count_pairs kernel--> zero pairs culled (back-facing, zero candela, invalid sample;
             dark lights never packed), the rest placed by a host prefix sum
-          --compact_pairs + shadow_rays kernels, Embree occlusion, zero_pairs kernel-->
-            occluded pairs zeroed, in batches of rays
+          --compact_pairs + shadow_rays kernels, Embree occlusion--> occluded pairs zeroed by
+            the tracing threads in the mapped contribution, in batches of rays
           --accumulate kernel--> per-texel mean RGB lux, coverage from sample weights
           --dilate--> gutter texels within the padding
     write_outputs: EXR per instance, PNG previews, baked glTF, report.json (all atomic)
@@ -170,8 +170,7 @@ class _Run:
         # Ray arrays reused by every tile (and, with a pooled OpenCL runner, by later bakes):
         # fresh multi-megabyte arrays cost a page fault per 4 KiB.
         runner = getattr(self.backend, "runner", None)
-        new = (lambda name, n, dtype: runner.host_array(name, n, dtype)) if runner is not None else \
-            (lambda name, n, dtype: np.empty(n, dtype))
+        new = runner.host_array if runner is not None else (lambda name, n, dtype: np.empty(n, dtype))
         self.ray_bufs = (new("ray_org", RAY_BATCH * 3, np.float32), new("ray_dir", RAY_BATCH * 3, np.float32),
                          new("ray_tfar", RAY_BATCH, np.float32), new("ray_code", RAY_BATCH, np.int32))
 
@@ -337,7 +336,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
     # (see _bands). A stage's time is the main thread's wait for it, i.e. the part the overlap
     # did not hide.
     helper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ies_bake-helper")
-    vis = None
+    vis = backend = None
     bar = None
     exits = ExitStack()
     try:
@@ -388,18 +387,20 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
         run = _Run(settings, backend, vis, eps, L, max(S * S, min(settings.tile_size, PAIR_BUDGET // max(L, 1))),
                    stages, helper, bar)
         results = _bake_bands(run, scene, sizes, itertools.chain([first] if first else [], bands))
+        kernel_times, reused = {}, False
+        if runner is not None:     # read before the runner goes back to the pool
+            kernel_times = {"build": runner.times.build_seconds, **runner.times.kernel_seconds}
+            reused = runner.reused
     finally:
         helper.shutdown(wait=True)
         if bar is not None:
             bar.close()
         if vis is not None:
             vis.close()
+        if backend is not None:
+            backend.close()
         exits.close()
     totals = run.totals
-
-    kernel_times = {}
-    if runner is not None:
-        kernel_times = {"build": runner.times.build_seconds, **runner.times.kernel_seconds}
 
     packed = set(int(i) for i in pack.source_index)
     lights = []
@@ -423,7 +424,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
         "rays": totals["rays"], "inside_rays": totals["inside_rays"],
         "samples": totals["samples"], "invalid_samples": totals["invalid_samples"],
         "tiles": totals["tiles"], "shadow_bias_m": eps,
-        "device": {**backend.description, "program_reused": bool(runner is not None and runner.reused)},
+        "device": {**backend.description, "program_reused": bool(reused)},
         "kernel_seconds": kernel_times,
         "seconds": {**stages.seconds, "total": time.perf_counter() - t_start},
         "cpu_seconds": {**stages.cpu_seconds, "total": time.process_time() - c_start},

@@ -18,7 +18,6 @@ with the file, the 1-based line and the reason.
 from __future__ import annotations
 
 import functools
-
 import math
 import os
 import re

@@ -1,8 +1,10 @@
 """Maps scene lights and texel samples to kernel buffers and calls the OpenCL kernels.
 
-Three kernels (``kernels/irradiance.cl``), one per stage of the per-tile pipeline in bake.py:
+The kernels (``kernels/irradiance.cl``), in the order of the per-tile pipeline in bake.py:
 
+    inside_rays, inside_votes   the buried-sample test's rays and back-face votes (Embree traces)
     contribution   (L, k) unshadowed lux per unit multiplier: I(w) max(0, n.d) / r^2
+    count_pairs, compact_pairs  culling: the positive pairs per block, then their codes in order
     shadow_rays    origins / directions / tfar for the (light, sample) pairs that survived culling
     accumulate     per-texel mean over valid samples of sum_l contrib * multiplier * colour
 
@@ -83,14 +85,14 @@ def _f4(a: np.ndarray) -> np.ndarray:
     return out
 
 
-#: Pairs per culling block: one work-item counts, then builds the rays of, this many consecutive
-#: light-major pairs (a batch of shadow rays is a run of whole blocks).
+#: Pairs per culling block: one work-item counts, then compacts the codes of, this many
+#: consecutive light-major pairs (a batch of shadow rays is a run of whole blocks).
 PAIR_BLOCK = 64
 
 
 class OpenCLBackend:
-    """Runs the three kernels on one OpenCL device. Stateful per tile: ``load_samples`` uploads a
-    tile's samples once for both ``contribution`` and ``shadow_rays``."""
+    """Runs the kernels on one OpenCL device. Stateful per tile: ``load_samples`` uploads a
+    tile's samples once for every kernel, and the last contribution stays on the device."""
 
     name = "opencl"
 
@@ -111,7 +113,6 @@ class OpenCLBackend:
         self._cbuf = None                # device buffer of the last contribution
         self._ends = np.zeros(0, np.int64)
         self._base = None
-        self._batch = None               # (rays, device buffer of their pair codes) of the last batch
         # inside test: the hemisphere direction set (n_rays, buffer) and the face normals of the
         # visibility object last used (vis, buffer), uploaded once
         self._inside_dirs = None
@@ -145,7 +146,7 @@ class OpenCLBackend:
         """(L, k) float32 lux per unit multiplier, unshadowed, for the loaded samples; 0 for
         samples with ``valid`` (k,) bool False. ``out``: an optional C-contiguous float32 array of
         at least L * k elements to fill (a view is returned). The result stays on the device for
-        :meth:`cull`, :meth:`block_rays`, :meth:`zero_occluded` and :meth:`accumulate`; with
+        :meth:`cull`, :meth:`block_rays`, :meth:`map_contribution` and :meth:`accumulate`; with
         ``host=False`` it is only there (nothing is returned or copied)."""
         r, k, L = self.runner, self._k, self.pack.count
         res = _out_view(out, (L, k)) if host else None
@@ -217,20 +218,20 @@ class OpenCLBackend:
         """Shadow rays of the positive pairs in blocks [b0, b1) (after :meth:`cull`), in pair order.
         Returns (codes (n,) int32 pair indices light * k + sample, origins (n, 3), unit directions
         (n, 3), tfar (n,)) as :meth:`shadow_rays` builds them. ``out``: optional (origins,
-        directions, tfar, codes) arrays with room for n rays, filled and returned as views."""
+        directions, tfar, codes) arrays with room for n rays, filled and returned as views
+        (default: the runner's own ray arrays). The views are valid until the next kernel call."""
         r, k = self.runner, self._k
         ends = self._ends
         first = int(ends[b0 - 1]) if b0 > 0 else 0
         n = int(ends[b1 - 1]) - first if b1 > b0 else 0
         self._release_maps()
         self._release_contrib()                  # compact_pairs reads it
-        self._batch = None
         if n == 0:
             z = np.zeros((0, 3), np.float32)
             return np.zeros(0, np.int32), z, z.copy(), np.zeros(0, np.float32)
-        if out is None:
-            out = (np.empty(3 * n, np.float32), np.empty(3 * n, np.float32), np.empty(n, np.float32),
-                   np.empty(n, np.int32))
+        if out is None:     # the runner's ray arrays: the returned views must outlive this call
+            out = (r.host_array("ray_org", 3 * n, np.float32), r.host_array("ray_dir", 3 * n, np.float32),
+                   r.host_array("ray_tfar", n, np.float32), r.host_array("ray_code", n, np.int32))
         bufs = [self._host_buffer(a) for a in out]
         sh = np.zeros(4, np.float32)
         if shift is not None:
@@ -239,23 +240,8 @@ class OpenCLBackend:
                  np.int32(k * self.pack.count), np.int32(first), self._cbuf, self._base, bufs[3])
         r.launch("shadow_rays", n, np.int32(n), np.int32(k), np.float32(eps), sh, bufs[3], self._pos,
                  self._geo, self._light_pos, *bufs[:3])
-        self._batch = (n, bufs[3])
         org, dirs, tfar, codes = self._map_rays(bufs, n, 2, dtypes=(np.float32,) * 3 + (np.int32,))
         return codes, org, dirs, tfar
-
-    def zero_occluded(self, occluded: np.ndarray) -> None:
-        """Zero, on the device, the pairs of the last :meth:`block_rays` batch whose ray is
-        blocked: ``occluded`` (n,) bool, one per ray of that batch."""
-        m = int(occluded.shape[0])
-        if m == 0 or self._cbuf is None or self._batch is None:
-            return
-        if m != self._batch[0]:
-            raise ValueError(f"occluded has {m} entries, the last batch {self._batch[0]} rays")
-        self._release_maps()                     # the kernel reads the batch's codes
-        self._release_contrib()
-        r = self.runner
-        r.launch("zero_pairs", m, np.int32(m), self._batch[1],
-                 r.upload("occluded", np.ascontiguousarray(occluded, dtype=bool).view(np.uint8)), self._cbuf)
 
     def _release_contrib(self):
         held = self._contrib
@@ -316,7 +302,7 @@ class OpenCLBackend:
             self._faces = (vis, r.to_device(_f4(vis.face_normals.astype(np.float32))))
         local, faces = self._inside_dirs[1], self._faces[1]
         if out is None:
-            out = (np.empty((1 << 20) * 3, np.float32), np.empty((1 << 20) * 3, np.float32))
+            out = (r.host_array("ray_org", (1 << 20) * 3, np.float32), r.host_array("ray_dir", (1 << 20) * 3, np.float32))
         capacity = min(a.size // 3 for a in out[:2])
         shift = np.zeros(4, np.float32)
         shift[:3] = vis.centre
@@ -368,11 +354,16 @@ class OpenCLBackend:
             arr.base.release(self.runner.queue)
         self._maps = []
 
+    def close(self) -> None:
+        """Hand every host mapping back (a pooled runner's buffers outlive this backend)."""
+        self._release_maps()
+        self._release_contrib()
+
     def accumulate(self, start: np.ndarray, valid: np.ndarray, contrib: np.ndarray | None = None,
                    weight: np.ndarray | None = None) -> np.ndarray:
         """start : (t+1,) int32 sample offsets per texel; valid : (k,) bool; contrib : (L, k)
         float32 with occluded pairs zeroed, or None for the device's own (the last contribution
-        after zero_occluded); weight : (k,) float32 covered texel fraction per sample (None: 1).
+        with the occluded pairs zeroed through map_contribution); weight : (k,) float32 covered texel fraction per sample (None: 1).
         Returns (t, 4) float32: RGB lux (mean over valid samples), sum of valid weights."""
         r = self.runner
         t = int(start.shape[0]) - 1

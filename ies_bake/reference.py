@@ -74,7 +74,6 @@ class NumpyBackend:
         flat = self._c.reshape(-1)
         p0, p1 = b0 * PAIR_BLOCK, min(b1 * PAIR_BLOCK, flat.shape[0])
         codes = (np.flatnonzero(flat[p0:p1] > 0) + p0).astype(np.int32)
-        self._codes = codes
         org, dirs, tfar = self.shadow_rays(codes, eps, shift=shift)
         if out is None:
             return codes, org, dirs, tfar
@@ -88,14 +87,12 @@ class NumpyBackend:
         c[...] = codes
         return (c,) + views
 
+    def close(self):
+        """Nothing is mapped: the twin's arrays are its own."""
+
     def map_contribution(self):
         return self._c.reshape(-1)
 
-    def zero_occluded(self, occluded):
-        occluded = np.asarray(occluded, bool)
-        if occluded.shape != self._codes.shape:
-            raise ValueError(f"occluded has {occluded.shape[0]} entries, the last batch {self._codes.shape[0]} rays")
-        self._c.reshape(-1)[self._codes[occluded].astype(np.int64)] = 0.0
 
     def shadow_rays(self, pairs, eps, out=None, shift=None):
         pairs = np.asarray(pairs, np.int64)

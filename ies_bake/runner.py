@@ -260,12 +260,6 @@ def pooled_runner(device_spec: str = "auto"):
             _POOL.setdefault(device_spec, []).append(runner)
 
 
-def release_pooled_runners() -> None:
-    """Drop the idle pooled runners (their contexts and scratch buffers)."""
-    with _POOL_LOCK:
-        _POOL.clear()
-
-
 def pocl_env_defaults() -> None:
     """Keep PoCL's kernel cache in a writable place even where $HOME is read-only (CI, containers)."""
     if "POCL_CACHE_DIR" not in os.environ and not os.access(os.path.expanduser("~"), os.W_OK):

@@ -9,8 +9,8 @@
  * float buffer; every light carries (offset, R) into it. Candela in, lux out.
  *
  * Layouts: per-(light, sample) arrays are light-major, index = light * n_samples + sample, so that
- * work-items (samples) of one light touch consecutive addresses and the host's compaction of
- * non-zero pairs yields rays grouped by light (coherent for Embree).
+ * work-items (samples) of one light touch consecutive addresses and the compaction of non-zero
+ * pairs (count_pairs, compact_pairs) yields rays grouped by light (coherent for Embree).
  *
  * Build options (-D): LOCAL_SIZE, the fixed work-group size every launch uses.
  */
@@ -198,19 +198,9 @@ kernel void compact_pairs(const int b0, const int n_blocks, const int block, con
     }
 }
 
-/* Occluded pairs contribute nothing: contrib[code[q]] = 0 for the rays q of a batch that Embree
- * found blocked. */
-kernel void zero_pairs(const int n, global const int *code, global const uchar *occluded,
-                       global float *contrib)
-{
-    int q = get_global_id(0);
-    if (q < n && occluded[q])
-        contrib[code[q]] = 0.0f;
-}
-
 /* Per-texel irradiance: mean over the texel's valid samples of sum_l contrib * (multiplier * colour).
  * Samples are sorted by texel; texel t owns samples [start[t], start[t+1]). Occluded pairs were
- * zeroed (zero_pairs). out[t] = (R, G, B) lux and the coverage: the sum of the valid samples'
+ * zeroed by the host's tracing threads. out[t] = (R, G, B) lux and the coverage: the sum of the valid samples'
  * weights (covered texel fractions). */
 kernel void accumulate(const int n_texels, const int n_samples, const int n_lights,
                        global const int *start,         /* (t + 1) */

@@ -131,7 +131,7 @@ def test_device_culling_and_ray_batches_match_a_host_compaction(device, seed):
     assert np.array_equal(np_ends, _host_blocks(ref))
 
 
-def test_zero_occluded_and_weighted_coverage(device):
+def test_zeroing_through_the_mapped_contribution_and_weighted_coverage(device):
     rng = np.random.default_rng(11)
     L, k = 4, 2000
     pack, pos, nrm, geo = _scene(rng, L, k)
@@ -142,17 +142,19 @@ def test_zero_occluded_and_weighted_coverage(device):
     start = np.r_[start[start < k], k].astype(np.int32)
     cl_b = OpenCLBackend(pack, device)
     cl_b.load_samples(pos, nrm, geo)
-    contrib = cl_b.contribution(valid=valid).copy()
+    cl_b.contribution(valid=valid, host=False)           # the bake's call: the result stays put
+    contrib = cl_b.map_contribution().copy()
+    assert np.all(contrib.reshape(L, k)[:, ~valid] == 0) and (contrib > 0).any()
     ends = cl_b.cull()
     half = int(np.searchsorted(ends, ends[-1] // 2))
     expect = contrib.reshape(-1).copy()
     for b0, b1 in ((0, half), (half, ends.size)):
         codes, _, _, _ = cl_b.block_rays(b0, b1, 1e-3)
         occluded = rng.random(codes.shape[0]) > 0.5
-        cl_b.zero_occluded(occluded)
+        flat = cl_b.map_contribution()         # as the bake's tracing threads zero them
+        assert np.array_equal(flat, expect)    # the device's own values, occlusion of earlier batches kept
+        flat[codes[occluded]] = 0.0
         expect[codes[occluded]] = 0.0
-        with pytest.raises(ValueError):
-            cl_b.zero_occluded(occluded[:-1])
     got = cl_b.accumulate(start, valid, weight=weight)
     c = expect.reshape(L, k).astype(np.float64)
     for t in range(start.size - 1):
