@@ -59,7 +59,7 @@ def test_inside_kernels_match_the_numpy_rule(device, n_rays):
         ref = vis.inside(pos, geo, n_rays, offset=eps)
         traced_ref = vis.rays_traced
         b = OpenCLBackend(_one_light_pack(), device)
-        b.load_samples(pos, geo, geo)
+        b.load_samples(pos, geo[::-1].copy(), geo)     # shading normals that must not be used
         # a small ray buffer, so that both passes run in several batches
         out = (np.empty(3 * 700, np.float32), np.empty(3 * 700, np.float32))
         got = b.inside(vis, n_rays, eps, out=out)
@@ -77,11 +77,17 @@ def test_inside_kernels_match_the_numpy_rule(device, n_rays):
 
 
 def test_numpy_twin_inside_is_the_visibility_rule():
+    """The twin votes around the geometric normals, not the shading ones (which differ here)."""
     sc = _inside_scene()
-    pos, geo, _ = _inside_samples(np.random.default_rng(3))
+    rng = np.random.default_rng(3)
+    pos, geo, _ = _inside_samples(rng)
+    shading = rng.normal(size=geo.shape).astype(np.float32)
+    shading /= np.linalg.norm(shading, axis=1, keepdims=True)
     vis = EmbreeVisibility(sc)
     nb = NumpyBackend(_one_light_pack())
-    nb.load_samples(pos, geo, geo)
+    nb.load_samples(pos, shading, geo)
+    assert not np.array_equal(vis.inside(pos, shading, 8, offset=scene_epsilon(sc)),
+                              vis.inside(pos, geo, 8, offset=scene_epsilon(sc)))
     eps = scene_epsilon(sc)
     assert np.array_equal(nb.inside(vis, 8, eps), vis.inside(pos, geo, 8, offset=eps))
 
