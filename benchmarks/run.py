@@ -269,7 +269,7 @@ def _git(*args) -> str | None:
 
 def provenance(mode: Mode) -> dict:
     import ies_bake
-    from ies_bake.runner import Runner
+    from ies_bake.device.runner import Runner
 
     status = _git("status", "--porcelain", "--untracked-files=no")
     return {
@@ -498,7 +498,7 @@ def kernel_inputs(n_samples: int, n_lights: int, resolution: int, layout: str = 
     of the atlas's samples in texel order (from its middle), as a bake's tiles are; "strided"
     spreads them evenly over the whole atlas (neighbouring samples far apart, so the profile
     lookups scatter: a pessimistic diagnostic)."""
-    from ies_bake.irradiance import pack_lights
+    from ies_bake.device.pack import pack_lights
     from ies_bake.raster import rasterize
 
     scene = scenes.benchmark_scene(20_000, n_lights)
@@ -526,8 +526,8 @@ def kernel_inputs(n_samples: int, n_lights: int, resolution: int, layout: str = 
 
 
 def _time_kernel(mode: Mode, layout: str) -> dict:
-    from ies_bake.irradiance import OpenCLBackend
-    from ies_bake.reference import NumpyBackend
+    from ies_bake.device.opencl import OpenCLBackend
+    from ies_bake.device.numpy_twin import NumpyBackend
 
     pack, pos, nrm, geo = kernel_inputs(mode.kernel_samples, mode.kernel_lights, mode.kernel_profile_resolution,
                                         layout)
@@ -586,9 +586,10 @@ def probe_build() -> dict:
     """(Child) OpenCL program build plus the first launch of each kernel on tiny inputs: PoCL
     generates the machine code per kernel and work-group size at the first enqueue."""
     t0 = time.perf_counter()
-    from ies_bake.ies import isotropic_profile
-    from ies_bake.irradiance import OpenCLBackend, pack_lights
-    from ies_bake.runner import Runner
+    from ies_bake.photometry import isotropic_profile
+    from ies_bake.device.opencl import OpenCLBackend
+    from ies_bake.device.pack import pack_lights
+    from ies_bake.device.runner import Runner
 
     lights = scenes.room_lights(1, [isotropic_profile(100.0)])
     pack = pack_lights(lights, lambda l: l.profile.to_grid(16))

@@ -6,7 +6,7 @@ Nothing here is committed as data; every scene is rebuilt from a seed in well un
 Room (Y up, metres): floor y = 0, ceiling y = ROOM[1], x in [-ROOM[0]/2, ROOM[0]/2], z likewise.
 Furniture: a grid of tables (top slab + four legs), cabinets along the walls and loose cubes, all
 axis-aligned boxes. Every surface goes into ONE instance (one mesh, one lightmap atlas from
-``ies_bake.shapes.quads``), so a fixed ``BakeSettings.resolution`` of N gives exactly N x N texels
+``ies_bake.scene.shapes.quads``), so a fixed ``BakeSettings.resolution`` of N gives exactly N x N texels
 and the lightmap-size scaling curve measures what it says. Each quad is tessellated into a grid of
 cells of roughly equal size so the triangle count hits a requested target (1k .. 1M) without
 changing the shape of the scene: the shadows, culling and texel counts stay the same while only
@@ -21,9 +21,9 @@ import math
 
 import numpy as np
 
-from ies_bake import shapes
-from ies_bake.demo_profiles import profile_dir
-from ies_bake.ies import read_ies
+from ies_bake.scene import shapes
+from ies_bake.demo.profiles import profile_dir
+from ies_bake.photometry import read_ies
 from ies_bake.scene import Instance, Light, Scene
 
 #: Room extent (x, y, z), metres.

@@ -1,12 +1,20 @@
-"""ies_bake: direct-irradiance lightmaps (lux) for glTF scenes lit by IES photometric lights.
+"""ies_bake: irradiance lightmaps (lux) for glTF scenes lit by IES photometric lights.
+
+The folders name the stages of the one-way data flow::
+
+    photometry/  IES files -> IESProfile -> ProfileGrid     scene/   glTF -> Scene (arrays, lights)
+    layout.py    lightmap sizes, bands, tiles               raster/  Scene instance -> Texels
+    device/      OpenCL kernels + numpy twins (irradiance)  visibility.py  Embree rays
+    bake.py      the stage order (the only module that knows it)
+    outputs/     dilation, EXR, previews, baked glTF, report.json
 
 Public API (imported lazily so that ``ies-bake ies info`` never loads OpenCL or Embree):
 
-    read_ies, write_ies, IESProfile          -- LM-63 profiles (ies.py)
-    load_scene, Scene                        -- glTF/GLB + EXT_lights_ies (scene.py)
-    bake, BakeSettings, BakeResult           -- the bake (bake.py, settings.py)
-    write_exr, read_exr                      -- OpenEXR lightmaps (exr.py)
-    IESParseError, GltfError, BakeError      -- bad input, with file and place (errors.py)
+    read_ies, write_ies, make_profile, IESProfile  -- LM-63 profiles (photometry/)
+    load_scene, Scene, GltfBuilder                 -- glTF/GLB + EXT_lights_ies (scene/)
+    bake, BakeSettings, BakeResult, write_outputs  -- the bake and its outputs
+    write_exr, read_exr                            -- OpenEXR lightmaps (outputs/exr.py)
+    IESParseError, GltfError, BakeError            -- bad input, with file and place (errors.py)
 """
 from __future__ import annotations
 
@@ -17,23 +25,27 @@ __version__ = "0.1.0"
 from .errors import BakeError, GltfError, IESParseError, IesBakeError
 from .settings import BakeSettings
 
-# Imported eagerly (it is light: numpy only at import time) because the function shares its name
-# with the module ``ies_bake.bake``: importing the module later must not shadow the function.
-from .bake import BakeResult, bake, write_outputs
+# Imported eagerly (numpy only at import time) because the function shares its name with the
+# module ``ies_bake.bake``: importing the module later must not shadow the function.
+from .bake import BakeResult, bake
 
 _LAZY = {
-    "read_ies": "ies",
-    "write_ies": "ies",
-    "IESProfile": "ies",
+    "read_ies": "photometry",
+    "write_ies": "photometry",
+    "make_profile": "photometry",
+    "isotropic_profile": "photometry",
+    "IESProfile": "photometry",
     "load_scene": "scene",
     "Scene": "scene",
-    "write_exr": "exr",
-    "read_exr": "exr",
+    "GltfBuilder": "scene.gltf_builder",
+    "write_exr": "outputs.exr",
+    "read_exr": "outputs.exr",
+    "write_outputs": "outputs.write",
 }
 
 __all__ = sorted(
     ["BakeError", "GltfError", "IESParseError", "IesBakeError", "BakeSettings", "BakeResult", "bake",
-     "write_outputs", "__version__", *_LAZY]
+     "__version__", *_LAZY]
 )
 
 

@@ -21,26 +21,26 @@ its own samples, so results do not depend on the tile size.
 """
 from __future__ import annotations
 
-import itertools
-import json
-import math
-import time
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack
 from dataclasses import dataclass, field
-from pathlib import Path
+import itertools
+import time
 
 import numpy as np
 
-from . import __version__, atomic
-from .errors import BakeError
+from .device import make_backend
+from .device.limits import PAIR_BUDGET, RAY_BATCH
+from .device.pack import pack_lights
+from .device.runner import pooled_runner
+from .layout import bands, lightmap_size, tiles
+from .outputs.dilate import dilate
+from .outputs.report import bake_report, lux_stats
+from .scene.build import load_scene
+from .scene.model import Scene
 from .settings import BakeSettings
-
-#: Upper bound on (light, sample) pairs held at once: the (L, k) contribution matrix is 4 bytes a
-#: pair, so 2^24 pairs keep it at 64 MiB whatever the light count.
-PAIR_BUDGET = 1 << 24
-#: Shadow rays built and traced per batch: 28 bytes a ray, so 2^20 rays are 28 MiB.
-RAY_BATCH = 1 << 20
+from .timing import Stages
+from .visibility import EmbreeVisibility, scene_epsilon
 
 
 @dataclass
@@ -76,78 +76,7 @@ class BakeResult:
         raise KeyError(name)
 
 
-class _Stages:
-    """Wall time and process CPU time (every thread, OpenCL's included) per stage, seconds: CPU
-    over wall is the number of cores a stage kept busy."""
 
-    def __init__(self):
-        self.seconds: dict[str, float] = {}
-        self.cpu_seconds: dict[str, float] = {}
-
-    @contextmanager
-    def __call__(self, name: str):
-        t0, c0 = time.perf_counter(), time.process_time()
-        try:
-            yield
-        finally:
-            self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
-            self.cpu_seconds[name] = self.cpu_seconds.get(name, 0.0) + time.process_time() - c0
-
-
-def lightmap_size(instance, settings: BakeSettings) -> tuple[int, int]:
-    """(width, height) texels. Fixed ``resolution``, else from the texel density: the instance's
-    world area over its UV area gives metres per UV unit; N = ceil(sqrt(ratio) * density) rounded up
-    to a multiple of 4 and clamped to [min_size, max_size]."""
-    if settings.resolution is not None:
-        return settings.resolution, settings.resolution
-    p = instance.positions.astype(np.float64)[instance.triangles]
-    uv = instance.uvs.astype(np.float64)[instance.triangles]
-    world = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum()
-    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
-    uv_area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
-    if not (uv_area > 0):
-        raise BakeError(None, f"instance {instance.name!r}", "its lightmap UVs have zero area")
-    n = math.ceil(math.sqrt(world / uv_area) * settings.texel_density)
-    n = -(-n // 4) * 4
-    n = int(min(max(n, settings.min_size), settings.max_size))
-    return n, n
-
-
-def _tiles(pixel: np.ndarray, limit: int):
-    """Split samples sorted by pixel into [a, b) runs of <= limit samples at texel boundaries
-    (a texel larger than the limit is kept whole). Yields (a, b, starts): starts (t,) int64 are
-    the offsets, relative to a, of the tile's texels' first samples."""
-    k = pixel.shape[0]
-    if k == 0:
-        return
-    starts = np.flatnonzero(np.r_[True, pixel[1:] != pixel[:-1]])
-    a, i0 = 0, 0
-    while a < k:
-        b = a + limit
-        if b >= k:
-            yield a, k, starts[i0:] - a
-            return
-        # last texel start <= b, so the tile ends on a boundary
-        j = int(np.searchsorted(starts, b, side="right")) - 1
-        if int(starts[j]) <= a:  # one texel holds more than `limit` samples
-            j = i0 + 1
-        cut = int(starts[j]) if j < starts.shape[0] else k
-        yield a, cut, starts[i0:j] - a
-        a, i0 = cut, j
-
-
-def _lux_stats(img: np.ndarray, cov: np.ndarray) -> dict:
-    covered = cov > 0
-    if not covered.any():
-        return {"texels_covered": 0, "lux_min": 0.0, "lux_mean": 0.0, "lux_max": 0.0}
-    # per-texel illuminance as the mean of the RGB channels (white lights: all equal)
-    lux = img[covered].mean(axis=1)
-    return {
-        "texels_covered": int(covered.sum()),
-        "lux_min": float(lux.min()),
-        "lux_mean": float(lux.mean()),
-        "lux_max": float(lux.max()),
-    }
 
 
 @dataclass
@@ -160,8 +89,7 @@ class _Run:
     eps: float
     lights: int
     tile_limit: int
-    stages: _Stages
-    helper: ThreadPoolExecutor
+    stages: Stages
     bar: object | None
     totals: dict = field(default_factory=lambda: {"pairs": 0, "pairs_culled": 0, "rays": 0, "inside_rays": 0,
                                                   "samples": 0, "invalid_samples": 0, "tiles": 0})
@@ -175,40 +103,6 @@ class _Run:
                          new("ray_tfar", RAY_BATCH, np.float32), new("ray_code", RAY_BATCH, np.int32))
 
 
-def _bands(scene, sizes, settings: BakeSettings, stages: _Stages, helper: ThreadPoolExecutor):
-    """Yield (instance index, r0, r1, Texels) for every band of texel rows of every instance, in
-    order. The first band is rasterised on the calling thread (while the helper builds the BVH);
-    from then on the next band, of this instance or the next (Rasterizer setup included), is
-    rasterised on the helper thread while the caller lights and traces the current one. One band
-    ahead at most, so memory holds two bands."""
-    from .raster import Rasterizer
-
-    S = settings.samples
-    jobs = []
-    for i, (W, H) in enumerate(sizes):
-        band = max(1, settings.tile_size // max(1, W * S * S))
-        # the very first band is a quarter band: nothing else can start before it exists
-        r0 = 0
-        while r0 < H:
-            r1 = min(H, r0 + (max(1, band // 4) if not jobs else band))
-            jobs.append((i, r0, r1))
-            r0 = r1
-    prepared: dict[int, Rasterizer] = {}
-
-    def rasterise(j):            # never runs on two threads at once: job j + 1 starts after job j
-        i, r0, r1 = jobs[j]
-        if i not in prepared:
-            prepared.clear()     # the previous instance is done
-            prepared[i] = Rasterizer(scene.instances[i], *sizes[i], S)
-        return prepared[i].rows(r0, r1)
-
-    ahead = None
-    for j, (i, r0, r1) in enumerate(jobs):
-        with stages("rasterise"):
-            tex = rasterise(j) if ahead is None else ahead.result()
-        ahead = helper.submit(rasterise, j + 1) if j + 1 < len(jobs) else None
-        yield i, r0, r1, tex
-
 
 class _Lightmap:
     """One instance's lightmap while its bands are baked: (H*W, 3) lux, (H*W,) coverage, counts."""
@@ -220,15 +114,13 @@ class _Lightmap:
         self.counts = {"samples": 0, "invalid": 0, "overlap": 0}
 
     def finish(self, run: _Run) -> InstanceResult:
-        from .dilate import dilate
-
         np.clip(self.cov, 0.0, 1.0, out=self.cov)
         img = self.img.reshape(self.H, self.W, 3)
         cov = self.cov.reshape(self.H, self.W)
         with run.stages("dilate"):
             out = dilate(img, cov, run.settings.padding)
         c = self.counts
-        stats = _lux_stats(img, cov)
+        stats = lux_stats(img, cov)
         stats.update(samples=c["samples"], invalid_samples=c["invalid"], overlap_samples=c["overlap"])
         run.totals["samples"] += c["samples"]
         run.totals["invalid_samples"] += c["invalid"]
@@ -245,8 +137,8 @@ def _bake_bands(run: _Run, scene, sizes, bands) -> list:
             current = _Lightmap(i, scene.instances[i], *sizes[i])
         current.counts["overlap"] += int(tex.overlap_samples)
         with run.stages("tiles"):
-            tiles = list(_tiles(tex.pixel, run.tile_limit))
-        for a, b, starts in tiles:
+            spans = list(tiles(tex.pixel, run.tile_limit))
+        for a, b, starts in spans:
             _bake_tile(run, tex, a, b, starts, current.img, current.cov, current.counts)
         if run.bar is not None:
             run.bar.update((r1 - r0) * current.W)
@@ -319,11 +211,8 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
 
     Returns a :class:`BakeResult`; nothing is written (see :func:`write_outputs`).
     """
-    from .irradiance import make_backend, pack_lights
-    from .scene import Scene, load_scene
-
     settings = settings or BakeSettings()
-    stages = _Stages()
+    stages = Stages()
     t_start, c_start = time.perf_counter(), time.process_time()
     if not isinstance(scene, Scene):
         with stages("load"):
@@ -342,8 +231,6 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
     try:
         vis_job = None
         if settings.shadows or settings.inside_rays > 0:
-            from .visibility import EmbreeVisibility
-
             vis_job = helper.submit(EmbreeVisibility, scene, threads=settings.threads)
         with stages("profiles"):
             grid_cache: dict[int, object] = {}
@@ -358,17 +245,13 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
         with stages("kernel_build"):
             runner = None
             if settings.device != "numpy":
-                from .runner import pooled_runner
-
                 runner = exits.enter_context(pooled_runner(settings.device))
             backend = make_backend(pack, settings.device, runner=runner)
         sizes = [lightmap_size(inst, settings) for inst in scene.instances]
-        bands = _bands(scene, sizes, settings, stages, helper)
-        first = next(bands, None)              # rasterised here, while the helper builds the BVH
+        band_source = bands(scene, sizes, settings, stages, helper)
+        first = next(band_source, None)              # rasterised here, while the helper builds the BVH
         eps = settings.shadow_bias
         if vis_job is not None:
-            from .visibility import scene_epsilon
-
             with stages("bvh_build"):
                 vis = vis_job.result()
             if eps is None:
@@ -385,8 +268,8 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
         except ImportError:  # progress is a nicety; the bake does not depend on it
             bar = None
         run = _Run(settings, backend, vis, eps, L, max(S * S, min(settings.tile_size, PAIR_BUDGET // max(L, 1))),
-                   stages, helper, bar)
-        results = _bake_bands(run, scene, sizes, itertools.chain([first] if first else [], bands))
+                   stages, bar)
+        results = _bake_bands(run, scene, sizes, itertools.chain([first] if first else [], band_source))
         kernel_times, reused = {}, False
         if runner is not None:     # read before the runner goes back to the pool
             kernel_times = {"build": runner.times.build_seconds, **runner.times.kernel_seconds}
@@ -400,88 +283,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
         if backend is not None:
             backend.close()
         exits.close()
-    totals = run.totals
 
-    packed = set(int(i) for i in pack.source_index)
-    lights = []
-    for i, l in enumerate(scene.lights):
-        flux = float(l.profile.total_flux())
-        lights.append({
-            "name": l.name, "node": int(l.node), "multiplier": float(l.multiplier),
-            "color": [float(c) for c in l.color], "position": [float(x) for x in l.position],
-            "profile_flux_lm": flux,
-            "emitted_flux_lm": flux * float(l.multiplier) * float(np.mean(l.color)),
-            "culled": i not in packed,
-        })
-    report = {
-        "tool": "ies_bake", "version": __version__,
-        "scene": scene.path,
-        "instances": [{"name": r.name, "node": int(r.node), "exr": f"{r.name}.exr", "width": r.width,
-                       "height": r.height, **r.stats} for r in results],
-        "lights": lights,
-        "lights_culled": len(scene.lights) - L,
-        "pairs": totals["pairs"], "pairs_culled": totals["pairs_culled"],
-        "rays": totals["rays"], "inside_rays": totals["inside_rays"],
-        "samples": totals["samples"], "invalid_samples": totals["invalid_samples"],
-        "tiles": totals["tiles"], "shadow_bias_m": eps,
-        "device": {**backend.description, "program_reused": bool(reused)},
-        "kernel_seconds": kernel_times,
-        "seconds": {**stages.seconds, "total": time.perf_counter() - t_start},
-        "cpu_seconds": {**stages.cpu_seconds, "total": time.process_time() - c_start},
-        "settings": settings.to_dict(),
-        "warnings": list(getattr(scene, "warnings", [])),
-    }
-    overlaps = [r.name for r in results if r.stats["overlap_samples"]]
-    if overlaps:
-        report["warnings"].append("overlapping lightmap UVs in: " + ", ".join(overlaps))
+    report = bake_report(scene, settings, pack, results, run.totals, eps, backend, kernel_times, reused,
+                         stages, t_start, c_start)
     return BakeResult(scene, settings, results, report)
-
-
-
-def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None) -> dict:
-    """Write ``OUT/<instance>.exr`` (R, G, B lux, A coverage), previews, ``OUT/<scene>.baked.gltf``
-    and ``OUT/report.json``; every file goes to a temporary name first and is renamed into place.
-    Returns the report with an ``outputs`` section listing the paths written."""
-    from .exr import write_exr
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    settings = result.settings
-    report = dict(result.report)
-    written = {"scene": getattr(result.scene, "path", None), "exr": [], "previews": [], "gltf": None,
-               "report": None}
-    for r in result.instances:
-        path = out / f"{r.name}.exr"
-        write_exr(path, r.irradiance, r.coverage, half=settings.half, attributes={
-            "units": "lux (lm/m^2) per channel; A = texel coverage",
-            "version": __version__,
-            "instance": r.name,
-            "node": int(r.node),
-            "settings": settings.to_dict(),
-            "lights": report["lights"],
-        })
-        written["exr"].append(str(path))
-    if settings.previews:
-        from .preview import write_previews
-
-        for r in result.instances:
-            written["previews"] += [str(p) for p in write_previews(out, r.name, r.irradiance, r.coverage)]
-    scene = result.scene
-    asset = getattr(scene, "asset", None)
-    if asset is not None:
-        from .gltf_write import write_baked_gltf
-
-        stem = scene_name or (Path(scene.path).stem if scene.path else "scene")
-        gpath = out / f"{stem}.baked.gltf"
-        write_baked_gltf(asset, gpath, {
-            int(r.node): {"uri": f"{r.name}.exr", "texCoord": settings.uv_set} for r in result.instances
-        })
-        written["gltf"] = str(gpath)
-    report["seconds"] = {**report["seconds"], "write": time.perf_counter() - t0}
-    rpath = out / "report.json"
-    written["report"] = str(rpath)
-    report["outputs"] = written
-    atomic.write_text(rpath, json.dumps(report, indent=2))
-    result.report = report
-    return report

@@ -119,7 +119,8 @@ def _print_bake_summary(report: dict, out: Path) -> None:
 
 
 def _cmd_bake(args) -> int:
-    from .bake import bake, write_outputs
+    from .bake import bake
+    from .outputs.write import write_outputs
 
     settings = _settings_from(args, uv_set=args.uv_set, generate_uvs=args.generate_uvs,
                               allow_external=args.allow_external)
@@ -145,8 +146,8 @@ def _cmd_demo(args) -> int:
 
 
 def _cmd_ies_info(args) -> int:
-    from .ies import read_ies
-    from .photometry_report import describe, format_text, plot_polar
+    from .photometry import read_ies
+    from .photometry.report import describe, format_text, plot_polar
 
     profile = read_ies(args.file)
     desc = describe(profile)
@@ -163,7 +164,7 @@ def _cmd_ies_info(args) -> int:
 
 
 def _cmd_devices(args) -> int:
-    from .runner import list_devices
+    from .device.runner import list_devices
 
     devices = list_devices()
     for d in devices:

@@ -19,10 +19,12 @@ back-face culling.
 """
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
+import os
 
 import numpy as np
+
+
 
 # Rays per embreex call: large enough to amortise the ~1 us call overhead (>= 1k rays reach full
 # speed), small enough that the per-chunk float32 copies stay a few MB.

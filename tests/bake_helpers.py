@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from ies_bake.scene import Instance, Light, Scene
-from ies_bake.shapes import MeshData
+from ies_bake.scene.shapes import MeshData
 
 
 def instance(mesh: MeshData, *, name=None, node=0, rotation=None, offset=None) -> Instance:

@@ -10,8 +10,8 @@ import pytest
 
 from bake_helpers import DOWN_FRAME, instance, light, scene, texel_centres, unit_uv_quad
 from ies_bake import BakeSettings, bake
-from ies_bake.ies import isotropic_profile, make_profile
-from ies_bake.shapes import box
+from ies_bake.photometry import isotropic_profile, make_profile
+from ies_bake.scene.shapes import box
 
 FLOOR = ((-2.0, 0.0, 2.0), (4.0, 0.0, 0.0), (0.0, 0.0, -4.0))  # y = 0, facing +Y, 4 m x 4 m
 

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-from ies_bake.ies import make_profile, write_ies
+from ies_bake.photometry import make_profile, write_ies
 
 
 def run(*args, cwd=None):

@@ -8,8 +8,8 @@ import pytest
 
 from ies_bake import BakeSettings, bake
 from ies_bake.demo import LUMINAIRES, TABLE_CENTER, build_demo_scene, run_demo
-from ies_bake.demo_profiles import DEMO_PROFILES, profile_dir, write_demo_profiles
-from ies_bake.ies import read_ies
+from ies_bake.demo.profiles import DEMO_PROFILES, profile_dir, write_demo_profiles
+from ies_bake.photometry import read_ies
 from ies_bake.scene import load_scene
 
 
@@ -78,7 +78,7 @@ def test_run_demo_writes_every_output(tmp_path):
     for inst in report["instances"]:
         assert (out / inst["exr"]).is_file()
         assert (out / f"{inst['name']}.png").is_file() and (out / f"{inst['name']}.lux.png").is_file()
-    from ies_bake.exr import read_exr
+    from ies_bake.outputs.exr import read_exr
 
     img = read_exr(out / "floor.exr")
     assert img.attributes["units"].startswith("lux")

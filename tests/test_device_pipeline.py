@@ -8,9 +8,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ies_bake.ies import isotropic_profile
-from ies_bake.irradiance import PAIR_BLOCK, OpenCLBackend, pack_lights
-from ies_bake.reference import NumpyBackend
+from ies_bake.photometry import isotropic_profile
+from ies_bake.device.opencl import PAIR_BLOCK, OpenCLBackend
+from ies_bake.device.pack import pack_lights
+from ies_bake.device.numpy_twin import NumpyBackend
 from ies_bake.visibility import BruteForceVisibility, EmbreeVisibility, scene_epsilon
 from test_kernels import DEVICES, _scene
 from test_visibility import box, make_scene, quad
@@ -192,7 +193,7 @@ def test_later_bakes_reuse_the_pooled_program_with_identical_results():
 
 @pytest.mark.parametrize("limit", [1, 3, 7, 64, 10_000])
 def test_tiles_cut_at_texel_boundaries_with_their_texel_starts(limit):
-    from ies_bake.bake import _tiles
+    from ies_bake.bake import tiles as _tiles
 
     rng = np.random.default_rng(limit)
     runs = rng.integers(1, 9, size=300)                   # samples per texel, texels ascending

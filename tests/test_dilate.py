@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ies_bake.dilate import dilate
+from ies_bake.outputs.dilate import dilate
 
 
 def test_covered_texels_are_bit_identical_and_far_texels_zero():

@@ -7,9 +7,9 @@ import numpy as np
 import OpenEXR
 import pytest
 
-import ies_bake.exr as exr
+import ies_bake.outputs.exr as exr
 from ies_bake.errors import BakeError, IesBakeError
-from ies_bake.exr import read_exr, write_exr
+from ies_bake.outputs.exr import read_exr, write_exr
 
 
 def _lightmap(H=13, W=17, seed=0):

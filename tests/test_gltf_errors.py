@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from ies_bake.errors import GltfError
-from ies_bake.gltf import read_asset
-from ies_bake.gltf_write import GltfBuilder
-from ies_bake.ies import isotropic_profile
+from ies_bake.scene.gltf_read import read_asset
+from ies_bake.scene.gltf_builder import GltfBuilder
+from ies_bake.photometry import isotropic_profile
 from ies_bake.scene import load_scene
 
 QUAD_P = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float32)

@@ -10,8 +10,11 @@ import urllib.parse
 import numpy as np
 import pytest
 
-from ies_bake.gltf import ARRAY_BUFFER, parse_asset, read_accessor, read_asset, scene_nodes
-from ies_bake.gltf_write import GltfBuilder, pack_glb
+from ies_bake.scene.gltf_format import ARRAY_BUFFER
+from ies_bake.scene.gltf_read import parse_asset, read_asset
+from ies_bake.scene.accessors import read_accessor
+from ies_bake.scene.nodes import scene_nodes
+from ies_bake.scene.gltf_builder import GltfBuilder, pack_glb
 
 
 def _doc(buffers, views, accessors, **extra):

@@ -17,10 +17,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import ies_bake.uvgen as uvgen
-from ies_bake.gltf import ARRAY_BUFFER, LIGHTMAP_EXTENSION, read_accessor, read_asset
-from ies_bake.gltf_write import GltfBuilder, write_baked_gltf
-from ies_bake.ies import isotropic_profile, make_profile, write_ies
+import ies_bake.scene.uvgen as uvgen
+from ies_bake.scene.gltf_format import ARRAY_BUFFER, LIGHTMAP_EXTENSION
+from ies_bake.scene.accessors import read_accessor
+from ies_bake.scene.gltf_read import read_asset
+from ies_bake.scene.gltf_builder import GltfBuilder
+from ies_bake.scene.gltf_baked import write_baked_gltf
+from ies_bake.photometry import isotropic_profile, make_profile, write_ies
 from ies_bake.scene import load_scene
 
 VALIDATOR_VERSION = "2.0.0-dev.3.10"

@@ -18,15 +18,7 @@ import time
 import numpy as np
 import pytest
 
-from ies_bake.ies import (
-    ProfileGrid,
-    direction_from_octahedral,
-    isotropic_profile,
-    light_from_photometric,
-    make_profile,
-    octahedral_from_direction,
-    read_ies,
-)
+from ies_bake.photometry import ProfileGrid, direction_from_octahedral, isotropic_profile, light_from_photometric, make_profile, octahedral_from_direction, read_ies
 from test_ies_support import (
     SYMMETRY_CASES,
     oracle_flux,

@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from ies_bake.ies import light_from_photometric, make_profile, photometric_from_light, read_ies
+from ies_bake.photometry import light_from_photometric, make_profile, photometric_from_light, read_ies
 from test_ies_support import SYMMETRY_CASES, random_directions, random_profile
 
 T20, T70 = np.tan(np.radians(20.0)), np.tan(np.radians(70.0))

@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from ies_bake.errors import IESParseError
-from ies_bake.ies import read_ies
+from ies_bake.photometry import read_ies
 from test_ies_support import random_directions, synthetic_files
 
 MEMORY_LIMIT = 64 * 2**20  # bytes traced per parse + evaluation; the largest sample needs ~3 MB

@@ -10,13 +10,7 @@ import numpy as np
 import pytest
 
 from ies_bake.errors import IESParseError
-from ies_bake.ies import (
-    TiltData,
-    isotropic_profile,
-    make_profile,
-    read_ies,
-    write_ies,
-)
+from ies_bake.photometry import TiltData, isotropic_profile, make_profile, read_ies, write_ies
 from test_ies_support import note_number, sources_rows
 
 
@@ -482,7 +476,7 @@ def test_write_is_atomic(tmp_path, monkeypatch):
     assert read_ies(target).candela.tolist() == [[10.0, 10.0]]
     assert os.listdir(tmp_path) == ["iso.ies"]
 
-    import ies_bake.ies as ies_mod
+    import ies_bake.atomic as ies_mod
 
     def failing_replace(src, dst):
         raise OSError("disk full")

@@ -8,8 +8,8 @@ import os
 import numpy as np
 import pytest
 
-from ies_bake.ies import light_from_photometric, make_profile, read_ies
-from ies_bake.photometry_report import PLOT_COLOURS, describe, format_text, plot_polar, polar_figure
+from ies_bake.photometry import light_from_photometric, make_profile, read_ies
+from ies_bake.photometry.report import PLOT_COLOURS, describe, format_text, plot_polar, polar_figure
 
 REQUIRED_KEYS = {
     "version", "version_line", "photometric_type", "symmetry", "n_vertical", "n_horizontal",

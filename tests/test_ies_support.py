@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ies_bake.ies import IESProfile, make_profile
+from ies_bake.photometry import IESProfile, make_profile
 
 
 def sphere_quadrature(n_z: int = 800, n_phi: int = 1600):
@@ -85,7 +85,7 @@ def random_profile(rng, ptype, vrange, hrange, nv=None, nh=None, multiplier=1.0)
 
 def synthetic_files(tmp_dir: Path) -> list[Path]:
     """Small valid files of every type/symmetry, TILT=INCLUDE and 2019, written with write_ies."""
-    from ies_bake.ies import TiltData, write_ies
+    from ies_bake.photometry import TiltData, write_ies
 
     rng = np.random.default_rng(1234)
     out = []

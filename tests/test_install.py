@@ -41,7 +41,7 @@ def test_wheel_install_runs_demo_from_another_folder(tmp_path):
     work.mkdir()
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     # the installed package, not the checkout, must be what runs
-    r = subprocess.run([py, "-c", "import ies_bake, ies_bake.runner as r; print(ies_bake.__file__); print(r.kernel_dir())"],
+    r = subprocess.run([py, "-c", "import ies_bake, ies_bake.device.runner as r; print(ies_bake.__file__); print(r.kernel_dir())"],
                        capture_output=True, text=True, cwd=work, env=env, timeout=120)
     assert r.returncode == 0, r.stderr
     mod_file, kdir = r.stdout.split()

@@ -11,9 +11,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ies_bake.ies import isotropic_profile, make_profile
-from ies_bake.irradiance import OpenCLBackend, pack_lights
-from ies_bake.reference import NumpyBackend
+from ies_bake.photometry import isotropic_profile, make_profile
+from ies_bake.device.opencl import OpenCLBackend
+from ies_bake.device.pack import pack_lights
+from ies_bake.device.numpy_twin import NumpyBackend
 
 CONTRIB_RTOL = 2e-4
 

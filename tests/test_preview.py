@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from ies_bake.preview import tonemap, write_previews
+from ies_bake.outputs.preview import tonemap, write_previews
 
 
 def _ramp(H=24, W=32, scale=100.0):
@@ -35,7 +35,7 @@ def test_files_exist_and_are_valid_pngs_of_expected_size(tmp_path):
 
 
 def test_pyplot_is_never_imported(tmp_path):
-    code = ("import sys, numpy as np; from ies_bake.preview import write_previews; "
+    code = ("import sys, numpy as np; from ies_bake.outputs.preview import write_previews; "
             f"write_previews({str(tmp_path)!r}, 'p', np.ones((4, 4, 3)), np.ones((4, 4))); "
             "assert 'matplotlib.pyplot' not in sys.modules, 'pyplot imported'")
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))

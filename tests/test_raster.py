@@ -373,7 +373,7 @@ def test_float64_and_int64_edge_paths_agree(monkeypatch):
         a = ref.rows(0, H)
         assert a.overlap_samples > 0 and np.any(a.weight < 1.0 / (S * S))
         with monkeypatch.context() as mp:
-            mp.setattr(raster, "_EXACT_FLOAT", 0.0)
+            _set_everywhere(mp, "EXACT_FLOAT", 0.0)
             r = raster.Rasterizer(inst, W, H, S)
             assert not r.prep.float_edges and r.prep.eaf is None
             _assert_same_raster(a, r.rows(0, H))
@@ -438,6 +438,17 @@ def test_overlapping_soup_matches_an_exact_integer_inside_test():
     assert np.array_equal(t.triangle[is_point], winner[k])
 
 
+def _set_everywhere(mp, name, value):
+    """Patch a raster constant in every raster module that holds it (each imports its own copy)."""
+    from ies_bake.raster import conservative, setup, spans
+    found = False
+    for mod in (setup, spans, conservative):
+        if hasattr(mod, name):
+            mp.setattr(mod, name, value)
+            found = True
+    assert found, name
+
+
 def test_bands_chunks_and_output_path_do_not_change_results(monkeypatch):
     # Band height, span / clip / preparation chunk sizes, the cached per-band maps and the
     # concatenating output path are internal: forcing them all small gives the same raster.
@@ -450,9 +461,9 @@ def test_bands_chunks_and_output_path_do_not_change_results(monkeypatch):
     ref = rasterize(inst, W, H, S)
     assert ref.overlap_samples > 0
     with monkeypatch.context() as mp:
-        for name, value in [("_BAND_POINTS", 1), ("_CHUNK", 7), ("_CLIP_CHUNK", 3), ("_PREP_CHUNK", 5),
-                            ("_PREALLOC_MAX", 0)]:
-            mp.setattr(raster, name, value)
+        for name, value in [("BAND_POINTS", 1), ("CHUNK", 7), ("CLIP_CHUNK", 3), ("PREP_CHUNK", 5),
+                            ("PREALLOC_MAX", 0)]:
+            _set_everywhere(mp, name, value)
         _assert_same_raster(ref, rasterize(inst, W, H, S))
     # one Rasterizer serving tiles (one band each) in any order: its per-band lookup maps are
     # built for the first band and extended or reused as a prefix by the others

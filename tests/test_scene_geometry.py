@@ -9,9 +9,10 @@ import math
 import numpy as np
 import pytest
 
-from ies_bake.gltf import ARRAY_BUFFER
-from ies_bake.gltf_write import GltfBuilder
-from ies_bake.scene import load_scene, safe_name, vertex_normals
+from ies_bake.scene.gltf_format import ARRAY_BUFFER
+from ies_bake.scene.gltf_builder import GltfBuilder
+from ies_bake.scene import load_scene, safe_name
+from ies_bake.scene.meshes import vertex_normals
 
 S = 2 ** -0.5
 TRI_P = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
@@ -277,7 +278,7 @@ def _scene_arrays(s):
 
 
 def test_gltf_bin_data_uri_and_glb_give_identical_scenes(tmp_path):
-    from ies_bake.ies import isotropic_profile
+    from ies_bake.photometry import isotropic_profile
 
     rng = np.random.default_rng(3)
     p = rng.normal(size=(40, 3)).astype(np.float32)

@@ -8,10 +8,11 @@ import urllib.parse
 import numpy as np
 import pytest
 
-import ies_bake.scene as scene_mod
-from ies_bake.gltf_write import GltfBuilder
-from ies_bake.ies import isotropic_profile, make_profile, write_ies
-from ies_bake.scene import light_rotation, load_scene, spot_profile
+import ies_bake.scene.lights as scene_mod
+from ies_bake.scene.gltf_builder import GltfBuilder
+from ies_bake.photometry import isotropic_profile, make_profile, write_ies
+from ies_bake.scene.lights import light_rotation, spot_profile
+from ies_bake.scene import load_scene
 
 S = 2 ** -0.5
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import ies_bake.uvgen as uvgen
+import ies_bake.scene.uvgen as uvgen
 from ies_bake.errors import BakeError, GltfError
-from ies_bake.gltf_write import GltfBuilder
+from ies_bake.scene.gltf_builder import GltfBuilder
 from ies_bake.scene import load_scene
 
 BOX_P = np.array([[x, y, z] for x in (0, 1) for y in (0, 2) for z in (0, 3)], np.float32)

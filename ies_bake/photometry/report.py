@@ -19,8 +19,10 @@ import os
 
 import numpy as np
 
-from . import atomic
-from .ies import FILE_GENERATION_TYPES, IESProfile, light_from_photometric
+from .. import atomic
+from .constants import FILE_GENERATION_TYPES
+from .frames import light_from_photometric
+from .profile import IESProfile
 
 __all__ = ["describe", "format_text", "plot_polar", "polar_figure", "plane_curves", "beam_angles"]
 

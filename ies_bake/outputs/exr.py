@@ -12,16 +12,15 @@ any error (AcademySoftwareFoundation/openexr#1929), so every channel is made C-c
 """
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 import json
 import os
-
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from . import atomic
-from .errors import BakeError
+from .. import atomic
+from ..errors import BakeError
 
 PREFIX = "ies_bake:"
 _JSON_KEYS = PREFIX + "json"

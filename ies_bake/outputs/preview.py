@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import io
 import os
-
 from pathlib import Path
 
 import numpy as np
 
-from . import atomic
+from .. import atomic
 
 # Rec. 709 / sRGB luminance weights: the photometric (Y) part of linear RGB irradiance, so that
 # white light gives Y = R = G = B = illuminance in lux.
@@ -63,10 +62,10 @@ def write_previews(out_dir, name: str, rgb, coverage) -> list[Path]:
     rgb : (H, W, 3) float32 irradiance, lux per channel; coverage : (H, W) float32 in [0, 1].
     Returns the two paths. Both files are written atomically.
     """
+    import matplotlib
     from matplotlib import colors
     from matplotlib.figure import Figure
     from matplotlib.image import imsave
-    import matplotlib
 
     rgb = np.asarray(rgb)
     coverage = np.asarray(coverage)

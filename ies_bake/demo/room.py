@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import shapes
+from ..scene import shapes
 
 ROOM_X, ROOM_Y, ROOM_Z = 3.0, 2.8, 2.5
 DOOR_X = (0.8, 1.8)
@@ -109,8 +109,8 @@ def room_meshes() -> list[shapes.MeshData]:
 
 def build_demo_scene(path, *, profiles_dir=None) -> Path:
     """Write the demo scene as .glb (or .gltf) with every profile embedded as a bufferView."""
-    from .demo_profiles import profile_dir
-    from .gltf_write import GltfBuilder
+    from ..scene.gltf_builder import GltfBuilder
+    from .profiles import profile_dir
 
     folder = Path(profiles_dir) if profiles_dir is not None else profile_dir()
     b = GltfBuilder(generator="ies_bake demo")
@@ -134,11 +134,11 @@ def build_demo_scene(path, *, profiles_dir=None) -> Path:
 def run_demo(out_dir, settings=None) -> dict:
     """Build the demo scene into ``out_dir``, bake it, write every output; returns the report
     (with ``outputs.scene`` the .glb written and ``outputs.profiles`` the folder of its profiles)."""
-    from .bake import bake, write_outputs
-    from .settings import BakeSettings
-
-    from .demo_profiles import DEMO_PROFILES, profile_dir
-    from . import atomic
+    from .. import atomic
+    from ..bake import bake
+    from ..outputs.write import write_outputs
+    from ..settings import BakeSettings
+    from .profiles import DEMO_PROFILES, profile_dir
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

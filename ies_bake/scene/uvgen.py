@@ -17,12 +17,12 @@ xatlas takes about 15 s per 100k triangles, so results are cached:
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 import hashlib
 import io
 import os
-import sys
-from dataclasses import dataclass
 from pathlib import Path
+import sys
 from typing import Sequence
 
 import numpy as np
@@ -108,7 +108,7 @@ def _load(path: Path, primitives) -> list[ChartedPrimitive] | None:
 
 
 def _store(path: Path, parts: list[ChartedPrimitive]) -> None:
-    from . import atomic
+    from .. import atomic
 
     arrays = {"count": np.array(len(parts))}
     for i, p in enumerate(parts):

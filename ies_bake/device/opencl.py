@@ -12,82 +12,12 @@ The kernels (``kernels/irradiance.cl``), in the order of the per-tile pipeline i
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
+from ..visibility import hemisphere_directions, majority_inside
+from .limits import PAIR_BLOCK, RAY_BATCH
+from .pack import LightsPack, f4, out_view
 from .runner import Runner
-
-
-@dataclass
-class LightsPack:
-    """The lights of a bake as flat float32 arrays (only lights that can emit).
-
-    position : (L, 4) float32, metres, world (w = 0)
-    light_from_world : (L, 3, 4) float32, rows of the rotation taking world vectors to light frame
-    grid_offset, grid_resolution : (L,) int32 into ``grids`` / the octahedral size R
-    grids : (G,) float32 candela, every distinct profile's ProfileGrid.values flattened once
-    rgb : (L, 4) float32, multiplier * colour (w = 0)
-    source_index : (L,) int, index of each packed light in Scene.lights
-    profile_grids : list of ProfileGrid, one per packed light (shared objects), for the numpy twin
-    """
-
-    position: np.ndarray
-    light_from_world: np.ndarray
-    grid_offset: np.ndarray
-    grid_resolution: np.ndarray
-    grids: np.ndarray
-    rgb: np.ndarray
-    source_index: np.ndarray
-    profile_grids: list
-
-    @property
-    def count(self) -> int:
-        return int(self.position.shape[0])
-
-
-def pack_lights(lights, grid_for) -> LightsPack:
-    """Pack the lights that can contribute. ``grid_for(light)`` returns its ProfileGrid; grids of
-    lights sharing a profile (same object) are stored once."""
-    keep = [i for i, l in enumerate(lights) if l.multiplier > 0 and float(np.max(l.color)) > 0]
-    offsets: dict[int, int] = {}
-    chunks, total = [], 0
-    pos = np.zeros((len(keep), 4), np.float32)
-    rot = np.zeros((len(keep), 3, 4), np.float32)
-    goff = np.zeros(len(keep), np.int32)
-    gres = np.zeros(len(keep), np.int32)
-    rgb = np.zeros((len(keep), 4), np.float32)
-    grids_per_light = []
-    for n, i in enumerate(keep):
-        light = lights[i]
-        grid = grid_for(light)
-        if id(grid) not in offsets:
-            offsets[id(grid)] = total
-            flat = np.ascontiguousarray(grid.values, dtype=np.float32).ravel()
-            chunks.append(flat)
-            total += flat.size
-        pos[n, :3] = light.position
-        rot[n, :, :3] = np.asarray(light.world_from_light, np.float64).T  # orthonormal: inverse = T
-        goff[n] = offsets[id(grid)]
-        gres[n] = grid.resolution
-        rgb[n, :3] = light.multiplier * np.clip(np.asarray(light.color, np.float64), 0.0, 1.0)
-        grids_per_light.append(grid)
-    if total >= 2**31:
-        raise ValueError("profile grids exceed 2^31 floats; lower profile_resolution")
-    grids = np.concatenate(chunks) if chunks else np.zeros(1, np.float32)
-    return LightsPack(pos, rot, goff, gres, grids, rgb, np.asarray(keep, np.int64), grids_per_light)
-
-
-def _f4(a: np.ndarray) -> np.ndarray:
-    """(k, 3) -> (k, 4) float32: OpenCL float4 is 16 bytes, a numpy (k, 3) row is 12."""
-    out = np.zeros((a.shape[0], 4), np.float32)
-    out[:, :3] = a
-    return out
-
-
-#: Pairs per culling block: one work-item counts, then compacts the codes of, this many
-#: consecutive light-major pairs (a batch of shadow rays is a run of whole blocks).
-PAIR_BLOCK = 64
 
 
 class OpenCLBackend:
@@ -149,7 +79,7 @@ class OpenCLBackend:
         :meth:`cull`, :meth:`block_rays`, :meth:`map_contribution` and :meth:`accumulate`; with
         ``host=False`` it is only there (nothing is returned or copied)."""
         r, k, L = self.runner, self._k, self.pack.count
-        res = _out_view(out, (L, k)) if host else None
+        res = out_view(out, (L, k)) if host else None
         self._release_contrib()
         self._cbuf = None
         if L == 0 or k == 0:
@@ -257,9 +187,9 @@ class OpenCLBackend:
         filled and returned as views. The vectors are (n, 3) views of (3, n) structure-of-arrays
         memory (not C-contiguous; numpy and embreex take any strides)."""
         r, n = self.runner, int(pairs.shape[0])
-        org = _out_view(None if out is None else out[0], (n, 3))
-        dirs = _out_view(None if out is None else out[1], (n, 3))
-        tfar = _out_view(None if out is None else out[2], (n,))
+        org = out_view(None if out is None else out[0], (n, 3))
+        dirs = out_view(None if out is None else out[1], (n, 3))
+        tfar = out_view(None if out is None else out[2], (n,))
         self._release_maps()
         if n == 0:
             return org, dirs, tfar
@@ -289,20 +219,18 @@ class OpenCLBackend:
         the geometric normal, metres; out : optional (origins, directions) float32 arrays of
         (c, 3) rays each to build rays into (zero-copy), as for :meth:`shadow_rays`.
         """
-        from .visibility import hemisphere_directions, majority_inside
-
         r, k, n_rays = self.runner, self._k, int(n_rays)
         if n_rays < 1:
             raise ValueError(f"n_rays must be >= 1, got {n_rays}")
         if k == 0 or vis.n_triangles == 0:
             return np.zeros(k, bool)
         if self._inside_dirs is None or self._inside_dirs[0] != n_rays:
-            self._inside_dirs = (n_rays, r.to_device(_f4(hemisphere_directions(n_rays).astype(np.float32))))
+            self._inside_dirs = (n_rays, r.to_device(f4(hemisphere_directions(n_rays).astype(np.float32))))
         if self._faces is None or self._faces[0] is not vis:
-            self._faces = (vis, r.to_device(_f4(vis.face_normals.astype(np.float32))))
+            self._faces = (vis, r.to_device(f4(vis.face_normals.astype(np.float32))))
         local, faces = self._inside_dirs[1], self._faces[1]
         if out is None:
-            out = (r.host_array("ray_org", (1 << 20) * 3, np.float32), r.host_array("ray_dir", (1 << 20) * 3, np.float32))
+            out = (r.host_array("ray_org", RAY_BATCH * 3, np.float32), r.host_array("ray_dir", RAY_BATCH * 3, np.float32))
         capacity = min(a.size // 3 for a in out[:2])
         shift = np.zeros(4, np.float32)
         shift[:3] = vis.centre
@@ -386,23 +314,3 @@ class OpenCLBackend:
                  r.upload("valid", np.ascontiguousarray(valid, dtype=bool).view(np.uint8)),
                  r.upload("weight", w), contrib_buf, self._rgb, buf)
         return r.read(buf, out)
-
-
-def _out_view(out: np.ndarray | None, shape: tuple) -> np.ndarray:
-    """A C-contiguous float32 array of ``shape``: a view of ``out``'s first elements, or new."""
-    size = int(np.prod(shape))
-    if out is None:
-        return np.empty(shape, np.float32)
-    if out.dtype != np.float32 or not out.flags.c_contiguous or out.size < size:
-        raise ValueError(f"out must be C-contiguous float32 with >= {size} elements")
-    return out.reshape(-1)[:size].reshape(shape)
-
-
-def make_backend(pack: LightsPack, device: str = "auto", runner: Runner | None = None):
-    """``device == "numpy"`` gives the numpy twin, anything else an OpenCL device selector
-    (``runner``: an existing Runner for it, e.g. from runner.pooled_runner)."""
-    if device == "numpy":
-        from .reference import NumpyBackend
-
-        return NumpyBackend(pack)
-    return OpenCLBackend(pack, device, runner=runner)

@@ -13,6 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .limits import PAIR_BLOCK
+from .pack import out_view
+
 
 class NumpyBackend:
     """Same interface as irradiance.OpenCLBackend."""
@@ -34,10 +37,8 @@ class NumpyBackend:
         self._k = self._pos.shape[0]
 
     def contribution(self, out=None, valid=None, *, host=True) -> np.ndarray:
-        from .irradiance import _out_view
-
         pack, p, n = self.pack, self._pos, self._nrm
-        out = _out_view(out, (pack.count, self._k))
+        out = out_view(out, (pack.count, self._k))
         self._c = out
         out[...] = 0.0
         for l in range(pack.count):
@@ -59,8 +60,6 @@ class NumpyBackend:
         return out
 
     def cull(self):
-        from .irradiance import PAIR_BLOCK
-
         flat = self._c.reshape(-1)
         nb = -(-flat.shape[0] // PAIR_BLOCK)
         pos = np.zeros(nb * PAIR_BLOCK, np.int64)
@@ -69,18 +68,14 @@ class NumpyBackend:
         return self._ends
 
     def block_rays(self, b0, b1, eps, out=None, shift=None):
-        from .irradiance import PAIR_BLOCK
-
         flat = self._c.reshape(-1)
         p0, p1 = b0 * PAIR_BLOCK, min(b1 * PAIR_BLOCK, flat.shape[0])
         codes = (np.flatnonzero(flat[p0:p1] > 0) + p0).astype(np.int32)
         org, dirs, tfar = self.shadow_rays(codes, eps, shift=shift)
         if out is None:
             return codes, org, dirs, tfar
-        from .irradiance import _out_view
-
         n = codes.shape[0]
-        views = (_out_view(out[0], (n, 3)), _out_view(out[1], (n, 3)), _out_view(out[2], (n,)))
+        views = (out_view(out[0], (n, 3)), out_view(out[1], (n, 3)), out_view(out[2], (n,)))
         for v, x in zip(views, (org, dirs, tfar)):
             v[...] = x
         c = out[3].reshape(-1)[:n]
@@ -110,9 +105,7 @@ class NumpyBackend:
         rays = (o.astype(np.float32), u.astype(np.float32), np.maximum(length - eps, 0.0).astype(np.float32))
         if out is None:
             return rays
-        from .irradiance import _out_view
-
-        views = tuple(_out_view(buf, r.shape) for buf, r in zip(out, rays))
+        views = tuple(out_view(buf, r.shape) for buf, r in zip(out, rays))
         for v, r in zip(views, rays):
             v[...] = r
         return views

@@ -42,22 +42,27 @@ import base64
 import copy
 import json
 import os
-import posixpath
+from pathlib import Path
 import struct
 import tempfile
-import urllib.parse
-from pathlib import Path
 from typing import Any, Mapping, Sequence
+import urllib.parse
 
 import numpy as np
 
-from . import atomic
-from .errors import GltfError
-from .gltf import (ARRAY_BUFFER, CHUNK_BIN, CHUNK_JSON, COMPONENT_DTYPES, ELEMENT_ARRAY_BUFFER, GLB_MAGIC,
-                   IES_MIME, LIGHTMAP_EXTENSION, TYPE_SHAPES, _DTYPE_TO_COMPONENT, _SCHEME, _TYPE_OF_WIDTH,
-                   GltfAsset, accessor_info, read_accessor, resolve_uri_path)
-
-
+from .. import atomic
+from .gltf_format import (
+    ARRAY_BUFFER,
+    CHUNK_BIN,
+    CHUNK_JSON,
+    COMPONENT_DTYPES,
+    DTYPE_TO_COMPONENT,
+    ELEMENT_ARRAY_BUFFER,
+    GLB_MAGIC,
+    IES_MIME,
+    TYPE_OF_WIDTH,
+    TYPE_SHAPES,
+)
 
 
 def _json_default(v):
@@ -92,12 +97,12 @@ def _component_type_of(values: np.ndarray) -> int:
     if dt == np.float64:
         return 5126
     try:
-        return _DTYPE_TO_COMPONENT[dt.newbyteorder("<").str]
+        return DTYPE_TO_COMPONENT[dt.newbyteorder("<").str]
     except KeyError:
         raise ValueError(f"no glTF component type for dtype {dt}") from None
 
 
-class _BinaryWriter:
+class BinaryWriter:
     """Appends bufferViews and accessors to a document ``doc`` whose buffer ``buffer`` is ``blob``."""
 
     def __init__(self, doc: dict, blob: bytearray, buffer: int = 0):
@@ -116,14 +121,14 @@ class _BinaryWriter:
         return len(views) - 1
 
     @staticmethod
-    def _prepare(values, component_type, type_) -> tuple[np.ndarray, int, str]:
+    def _prep_values(values, component_type, type_) -> tuple[np.ndarray, int, str]:
         a = np.asarray(values)
         if a.ndim == 1:
             a = a[:, None]
         a = a.reshape(a.shape[0], -1)
         ct = _component_type_of(a) if component_type is None else int(component_type)
         a = np.ascontiguousarray(a, dtype=COMPONENT_DTYPES[ct])
-        t = type_ or _TYPE_OF_WIDTH[a.shape[1]]
+        t = type_ or TYPE_OF_WIDTH[a.shape[1]]
         cols, rows = TYPE_SHAPES[t]
         if cols * rows != a.shape[1]:
             raise ValueError(f"values of width {a.shape[1]} do not fit accessor type {t}")
@@ -145,7 +150,7 @@ class _BinaryWriter:
                      normalized: bool = False, target: int | None = None, min_max: bool = False,
                      sparse: tuple[np.ndarray, np.ndarray] | None = None, buffer_view: bool = True,
                      sparse_index_type: int | None = None) -> int:
-        a, ct, t = self._prepare(values, component_type, type)
+        a, ct, t = self._prep_values(values, component_type, type)
         acc: dict[str, Any] = {"componentType": ct, "count": int(a.shape[0]), "type": t}
         if normalized:
             acc["normalized"] = True
@@ -159,7 +164,7 @@ class _BinaryWriter:
                                                      byte_stride=stride if stride != elem else None)
         if sparse is not None:
             sidx = np.asarray(sparse[0]).reshape(-1)
-            svals, _, _ = self._prepare(sparse[1], ct, t)
+            svals, _, _ = self._prep_values(sparse[1], ct, t)
             if sidx.size != svals.shape[0]:
                 raise ValueError("sparse indices and values differ in length")
             ict = sparse_index_type or (5121 if sidx.max() < 256 else 5123 if sidx.max() < 65536 else 5125)
@@ -180,7 +185,7 @@ class _BinaryWriter:
 
     def add_interleaved(self, arrays: Sequence[np.ndarray], *, component_types: Sequence[int | None] | None = None,
                         normalized: Sequence[bool] | None = None, min_max: Sequence[bool] | None = None) -> list[int]:
-        prepared = [self._prepare(v, (component_types or [None] * len(arrays))[i], None)
+        prepared = [self._prep_values(v, (component_types or [None] * len(arrays))[i], None)
                     for i, v in enumerate(arrays)]
         count = prepared[0][0].shape[0]
         if any(p[0].shape[0] != count for p in prepared):
@@ -212,7 +217,7 @@ def _json_number(v) -> int | float:
     return int(v) if np.issubdtype(type(v), np.integer) else float(v)
 
 
-def _add_used(doc: dict, name: str, required: bool = False) -> None:
+def add_used(doc: dict, name: str, required: bool = False) -> None:
     used = doc.setdefault("extensionsUsed", [])
     if name not in used:
         used.append(name)
@@ -249,13 +254,13 @@ class GltfBuilder:
     def __init__(self, *, generator: str = "ies_bake"):
         self.json: dict[str, Any] = {"asset": {"version": "2.0", "generator": generator}}
         self._blob = bytearray()
-        self._bin = _BinaryWriter(self.json, self._blob)
+        self._bin = BinaryWriter(self.json, self._blob)
         self._files: dict[str, bytes] = {}
 
     # -- low level ------------------------------------------------------------------------
     def use_extension(self, name: str, *, required: bool = False) -> None:
         """List ``name`` in ``extensionsUsed`` (and ``extensionsRequired`` when ``required``)."""
-        _add_used(self.json, name, required)
+        add_used(self.json, name, required)
 
     def add_buffer_view(self, data: bytes, *, target: int | None = None, byte_stride: int | None = None) -> int:
         """Append raw bytes (4-byte aligned) as a bufferView; returns its index."""
@@ -489,7 +494,7 @@ def _ies_bytes(profile_or_bytes) -> bytes:
         return bytes(profile_or_bytes)
     if isinstance(profile_or_bytes, str):
         return profile_or_bytes.encode("utf-8")
-    from .ies import write_ies  # only the writer needs the IES module
+    from ..photometry.lm63_write import write_ies  # only the writer needs the IES module
 
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "profile.ies"
@@ -497,168 +502,3 @@ def _ies_bytes(profile_or_bytes) -> bytes:
         return p.read_bytes()
 
 
-# --------------------------------------------------------------------------------------------
-# The baked glTF
-
-
-def write_baked_gltf(asset: GltfAsset, out_path: str | os.PathLike, lightmaps: Mapping[int, Mapping[str, Any]],
-                     *, embed_limit: int = 4096) -> None:
-    """Write ``asset`` as ``out_path`` (.gltf, or .glb) with each lit node naming its lightmap.
-
-    lightmaps : node index -> {"uri": "<instance>.exr" (a relative file path, not yet
-        percent-encoded), optional "texCoord" (default ``asset.uv_set``), "units" (default "lux"),
-        "encoding" (default "linear"), and any extra keys, copied}.
-    embed_limit : the merged binary data is embedded as a data URI when it is at most this many
-        bytes, else written as ``<stem>.bin`` beside the glTF.
-
-    See the module docstring for the ``IESBAKE_lightmap`` convention. All input buffers are merged
-    into one (bufferViews rebased); external images and IES files are copied beside the output.
-    """
-    out_path = Path(out_path)
-    out_dir = out_path.parent
-    out_dir.mkdir(parents=True, exist_ok=True)
-    doc = copy.deepcopy(asset.json)
-    nodes = doc.get("nodes") or []
-    for node_index, info in lightmaps.items():
-        if not (isinstance(node_index, (int, np.integer)) and 0 <= int(node_index) < len(nodes)):
-            raise ValueError(f"lightmaps key {node_index!r} is not a node index")
-        if "mesh" not in nodes[int(node_index)]:
-            raise ValueError(f"node {node_index} has no mesh, so it cannot carry a lightmap")
-        if not isinstance(info.get("uri"), str) or not info["uri"]:
-            raise ValueError(f"lightmaps[{node_index}] needs a 'uri' string")
-
-    blob = bytearray()
-    offsets = []
-    for data in asset.buffers:
-        blob.extend(b"\x00" * (-len(blob) % 4))
-        offsets.append(len(blob))
-        blob.extend(data)
-    for bv in doc.get("bufferViews") or []:
-        old = int(bv.get("buffer", 0))
-        bv["buffer"] = 0
-        bv["byteOffset"] = offsets[old] + int(bv.get("byteOffset", 0))
-    writer = _BinaryWriter(doc, blob)
-    _write_generated_uvs(asset, doc, writer)
-
-    bin_name = out_path.stem + ".bin"
-    copier = _ResourceCopier(asset, out_dir, {out_path.name.lower(), bin_name.lower()})
-    for i, img in enumerate(doc.get("images") or []):
-        if isinstance(img, dict) and "uri" in img:
-            img["uri"] = copier(img["uri"], f"/images/{i}/uri")
-    ies_lights = ((doc.get("extensions") or {}).get("EXT_lights_ies") or {}).get("lights") or []
-    for i, light in enumerate(ies_lights):
-        if isinstance(light, dict) and "uri" in light:
-            light["uri"] = copier(light["uri"], f"/extensions/EXT_lights_ies/lights/{i}/uri")
-
-    for node_index, info in lightmaps.items():
-        node = nodes[int(node_index)]
-        ext = {"uri": urllib.parse.quote(info["uri"]), "texCoord": int(info.get("texCoord", asset.uv_set)),
-               "units": info.get("units", "lux"), "encoding": info.get("encoding", "linear")}
-        for k, v in info.items():
-            ext.setdefault(k, v)
-        exts = node.get("extensions")
-        if not isinstance(exts, dict):
-            exts = node["extensions"] = {}
-        exts[LIGHTMAP_EXTENSION] = ext
-        extras = node.get("extras")
-        if "extras" in node and not isinstance(extras, dict):
-            extras = {"value": extras}
-        extras = dict(extras or {})
-        extras["ies_bake_lightmap"] = info["uri"]
-        node["extras"] = extras
-    if lightmaps:
-        _add_used(doc, LIGHTMAP_EXTENSION)
-
-    glb = out_path.suffix.lower() == ".glb"
-    if blob:
-        buf: dict[str, Any] = {"byteLength": len(blob)}
-        if not glb:
-            if len(blob) <= embed_limit:
-                buf["uri"] = "data:application/octet-stream;base64," + base64.b64encode(bytes(blob)).decode("ascii")
-            else:
-                atomic.write_bytes(out_dir / bin_name, bytes(blob))
-                buf["uri"] = urllib.parse.quote(bin_name)
-        doc["buffers"] = [buf]
-    else:
-        doc.pop("buffers", None)
-    if glb:
-        atomic.write_bytes(out_path, pack_glb(doc, bytes(blob)))
-    else:
-        atomic.write_bytes(out_path, dump_json(doc))
-
-
-class _ResourceCopier:
-    """Copies the files URIs name beside the output; each source file is copied once."""
-
-    def __init__(self, asset: GltfAsset, out_dir: Path, used: set[str]):
-        self.asset, self.out_dir, self.used = asset, out_dir, used
-        self.done: dict[str, str] = {}
-
-    def __call__(self, uri: Any, pointer: str) -> Any:
-        """The uri to write for ``uri`` (data: URIs unchanged), after copying its file."""
-        asset = self.asset
-        if isinstance(uri, str) and uri[:5].lower() == "data:":
-            return uri
-        src = resolve_uri_path(uri, path=asset.path, base_dir=asset.base_dir, allow_external=asset.allow_external,
-                               pointer=pointer)
-        key = os.path.realpath(src)
-        if key in self.done:
-            return self.done[key]
-        try:
-            data = src.read_bytes()
-        except OSError as e:
-            raise GltfError(asset.path, pointer, f"cannot read {uri!r}: {e.strerror or e}") from None
-        rel = posixpath.normpath(urllib.parse.unquote(uri).replace("\\", "/"))
-        inside = (not _SCHEME.match(uri) and not rel.startswith("/") and rel != ".."
-                  and not rel.startswith("../") and not os.path.isabs(rel))
-        if inside:  # same relative place: the URI string stays exactly as it was
-            new_uri, dest = uri, self.out_dir / rel
-        else:
-            stem, suffix = os.path.splitext(src.name)
-            name, k = src.name, 0
-            while name.lower() in self.used:
-                k += 1
-                name = f"{stem}_{k}{suffix}"
-            new_uri, dest = urllib.parse.quote(name), self.out_dir / name
-        self.used.add(posixpath.normpath(str(dest.relative_to(self.out_dir)).replace(os.sep, "/")).lower())
-        try:
-            same = dest.exists() and os.path.samefile(dest, src)
-        except OSError:
-            same = False
-        if not same:
-            atomic.write_bytes(dest, data)
-        self.done[key] = new_uri
-        return new_uri
-
-
-def _write_generated_uvs(asset: GltfAsset, doc: dict, writer: _BinaryWriter) -> None:
-    """Give every primitive whose lightmap UVs were generated new, vertex-split accessors."""
-    uv_key = f"TEXCOORD_{asset.uv_set}"
-    for mesh_index, parts in sorted(asset.generated_uvs.items()):
-        prims = doc["meshes"][mesh_index]["primitives"]
-        for j, part in enumerate(parts):
-            if part is None:
-                continue
-            prim = prims[j]
-            vm = np.asarray(part.vmapping, dtype=np.int64)
-
-            def remap(acc_index: int, is_position: bool) -> int:
-                info = accessor_info(asset, acc_index)
-                raw = np.asarray(read_accessor(asset, acc_index, raw=True))[vm]
-                return writer.add_accessor(raw, component_type=info.component_type, type=info.type,
-                                           normalized=info.normalized, target=ARRAY_BUFFER, min_max=is_position)
-
-            attrs = {sem: remap(a, sem == "POSITION") for sem, a in prim["attributes"].items()
-                     if sem != uv_key}
-            uv_acc = writer.add_accessor(np.asarray(part.uvs, np.float32), target=ARRAY_BUFFER)
-            attrs[uv_key] = uv_acc
-            for k in range(asset.uv_set):
-                attrs.setdefault(f"TEXCOORD_{k}", uv_acc)
-            prim["attributes"] = attrs
-            if prim.get("targets"):
-                prim["targets"] = [{sem: remap(a, sem == "POSITION") for sem, a in t.items()}
-                                   for t in prim["targets"]]
-            tris = np.asarray(part.triangles).reshape(-1)
-            ct = 5123 if tris.size == 0 or int(tris.max()) < 65535 else 5125
-            prim["indices"] = writer.add_accessor(tris, component_type=ct, target=ELEMENT_ARRAY_BUFFER)
-            prim["mode"] = 4

@@ -5,17 +5,17 @@ kernels through a :class:`Runner`.
 """
 from __future__ import annotations
 
-import os
-import threading
-import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from importlib import resources
+import os
 from pathlib import Path
+import threading
+import time
 
 import numpy as np
 
-from .errors import BakeError
+from ..errors import BakeError
 
 #: Kernel sources, joined in this order into one program.
 KERNEL_FILES = ("irradiance.cl",)

@@ -19,7 +19,7 @@ def _tidy(cd):
 def downlight_round():
     """Type C, rotationally symmetric (one horizontal angle): I = I0 cos^6 V below the horizon.
     Flux of cos^n over the lower hemisphere is 2 pi I0 / (n + 1); 900 lm."""
-    from .ies import make_profile
+    from ..photometry import make_profile
 
     v = np.arange(0.0, 180.0 + 1e-9, 2.5)
     n = 6
@@ -33,7 +33,7 @@ def downlight_round():
 def pendant_bilateral():
     """Type C, bilateral about the 0-180 plane (H 0..180): I = I0 cos^2 V (1 + 0.5 cos H), V < 90.
     Throws more light along H0 (+Y in the light frame) than H180."""
-    from .ies import make_profile
+    from ..photometry import make_profile
 
     v = np.arange(0.0, 90.0 + 1e-9, 5.0)
     h = np.arange(0.0, 180.0 + 1e-9, 15.0)
@@ -47,7 +47,7 @@ def pendant_bilateral():
 def wallwasher_asymmetric():
     """Type C, no symmetry (H 0..360): a lobe at V ~ 55 deg thrown towards H90 (-X in the light
     frame) with a small symmetric base, so the wall it faces is washed brighter than the room."""
-    from .ies import make_profile
+    from ..photometry import make_profile
 
     v = np.arange(0.0, 180.0 + 1e-9, 5.0)
     h = np.arange(0.0, 360.0 + 1e-9, 10.0)
@@ -63,7 +63,7 @@ def wallwasher_asymmetric():
 def sconce_90_270():
     """Type C as LM-63-1995 allowed: H 90..270, bilateral about the 90-270 plane. Up and down light,
     brighter towards H90 than H270: I = I0 (cos^2 V down, 0.6 cos^2 V up) (1 + 0.5 sin H)."""
-    from .ies import make_profile
+    from ..photometry import make_profile
 
     v = np.arange(0.0, 180.0 + 1e-9, 5.0)
     h = np.arange(90.0, 270.0 + 1e-9, 15.0)
@@ -79,7 +79,7 @@ def sconce_90_270():
 def flood_type_b():
     """Type B, laterally symmetric (H 0..90 mirrored), V -90..90: an elliptical flood beam,
     I = I0 exp(-(H/22)^2 - (V/14)^2)."""
-    from .ies import make_profile
+    from ..photometry import make_profile
 
     h = np.arange(0.0, 90.0 + 1e-9, 5.0)
     v = np.arange(-90.0, 90.0 + 1e-9, 5.0)
@@ -92,7 +92,7 @@ def flood_type_b():
 
 def downlight_quadrant():
     """Type C, quadrant symmetric (H 0..90): a square-ish beam, I = I0 cos^4 V (1 + 0.35 cos 4H)."""
-    from .ies import make_profile
+    from ..photometry import make_profile
 
     v = np.arange(0.0, 90.0 + 1e-9, 5.0)
     h = np.arange(0.0, 90.0 + 1e-9, 10.0)
@@ -122,7 +122,7 @@ def profile_dir() -> Path:
 
 def write_demo_profiles(folder) -> list[Path]:
     """(Re)write every demo profile into ``folder``; returns the paths."""
-    from .ies import write_ies
+    from ..photometry import write_ies
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

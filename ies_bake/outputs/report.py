@@ -1,0 +1,60 @@
+"""report.json: what a bake did (counts, timings, per-instance and per-light figures)."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .. import __version__
+
+
+def lux_stats(img: np.ndarray, cov: np.ndarray) -> dict:
+    covered = cov > 0
+    if not covered.any():
+        return {"texels_covered": 0, "lux_min": 0.0, "lux_mean": 0.0, "lux_max": 0.0}
+    # per-texel illuminance as the mean of the RGB channels (white lights: all equal)
+    lux = img[covered].mean(axis=1)
+    return {
+        "texels_covered": int(covered.sum()),
+        "lux_min": float(lux.min()),
+        "lux_mean": float(lux.mean()),
+        "lux_max": float(lux.max()),
+    }
+
+
+def bake_report(scene, settings, pack, results, totals, eps, backend, kernel_times, reused, stages, t_start,
+                c_start) -> dict:
+    """The report dict of a finished bake (timings up to now)."""
+    packed = set(int(i) for i in pack.source_index)
+    lights = []
+    for i, l in enumerate(scene.lights):
+        flux = float(l.profile.total_flux())
+        lights.append({
+            "name": l.name, "node": int(l.node), "multiplier": float(l.multiplier),
+            "color": [float(c) for c in l.color], "position": [float(x) for x in l.position],
+            "profile_flux_lm": flux,
+            "emitted_flux_lm": flux * float(l.multiplier) * float(np.mean(l.color)),
+            "culled": i not in packed,
+        })
+    report = {
+        "tool": "ies_bake", "version": __version__,
+        "scene": scene.path,
+        "instances": [{"name": r.name, "node": int(r.node), "exr": f"{r.name}.exr", "width": r.width,
+                       "height": r.height, **r.stats} for r in results],
+        "lights": lights,
+        "lights_culled": len(scene.lights) - pack.count,
+        "pairs": totals["pairs"], "pairs_culled": totals["pairs_culled"],
+        "rays": totals["rays"], "inside_rays": totals["inside_rays"],
+        "samples": totals["samples"], "invalid_samples": totals["invalid_samples"],
+        "tiles": totals["tiles"], "shadow_bias_m": eps,
+        "device": {**backend.description, "program_reused": bool(reused)},
+        "kernel_seconds": kernel_times,
+        "seconds": {**stages.seconds, "total": time.perf_counter() - t_start},
+        "cpu_seconds": {**stages.cpu_seconds, "total": time.process_time() - c_start},
+        "settings": settings.to_dict(),
+        "warnings": list(getattr(scene, "warnings", [])),
+    }
+    overlaps = [r.name for r in results if r.stats["overlap_samples"]]
+    if overlaps:
+        report["warnings"].append("overlapping lightmap UVs in: " + ", ".join(overlaps))
+    return report

@@ -1,0 +1,37 @@
+"""LM-63 constants shared by the reader, the writer and the profile model."""
+from __future__ import annotations
+
+VERSIONS = ("LM-63-1986", "LM-63-1991", "LM-63-1995", "LM-63-2002", "LM-63-2019")
+VERSION_LINES = {
+    "LM-63-1991": "IESNA91",
+    "LM-63-1995": "IESNA:LM-63-1995",
+    "LM-63-2002": "IESNA:LM-63-2002",
+    "LM-63-2019": "IES:LM-63-2019",
+}
+
+#: LM-63-2019 file generation types (the 2nd value of record 2 in 2019 files).
+FILE_GENERATION_TYPES = {
+    1.00001: "undefined",
+    1.00010: "computer simulation",
+    1.00000: "unaccredited lab",
+    1.00100: "unaccredited lab, lumen scaled",
+    1.01000: "unaccredited lab, interpolated angle set",
+    1.01100: "unaccredited lab, interpolated angle set, lumen scaled",
+    1.10000: "accredited lab",
+    1.10100: "accredited lab, lumen scaled",
+    1.11000: "accredited lab, interpolated angle set",
+    1.11100: "accredited lab, interpolated angle set, lumen scaled",
+}
+UNDEFINED_GENERATION_TYPE = 1.00001
+
+TYPE_FROM_CODE = {1: "C", 2: "B", 3: "A"}
+CODE_FROM_TYPE = {v: k for k, v in TYPE_FROM_CODE.items()}
+
+# Angle-set recognition tolerance, degrees. Files write "90", "90.0" or "90.00"; anything within
+# this of a nominal plane is that plane (and is snapped to it when the table is unfolded).
+ANGLE_TOL = 1e-3
+# Largest plausible intensity after scaling, candela. Far above any luminaire (searchlights reach
+# ~1e9 cd); a bound keeps flux and float32 grids finite for corrupted files.
+MAX_CANDELA = 1e15
+
+

@@ -1,0 +1,309 @@
+"""LM-63 parsing: bytes -> :class:`IESProfile`, every problem an IESParseError with its line."""
+from __future__ import annotations
+
+import os
+import re
+
+import numpy as np
+
+from ..errors import IESParseError
+from .constants import ANGLE_TOL, FILE_GENERATION_TYPES, MAX_CANDELA, TYPE_FROM_CODE, VERSION_LINES, VERSIONS
+from .profile import IESProfile, TiltData
+from .unfold import horizontal_symmetry, vertical_warnings
+
+_STANDARD_TAGS = {line: version for version, line in VERSION_LINES.items()}
+_KNOWN_YEARS = {int(v[-4:]): v for v in VERSIONS}
+# Delimiters: whitespace, commas (also "comma surrounded by spaces"), semicolons.
+_TOKEN = re.compile(r"[^\s,;]+")
+# A real float grammar: sign, digits with optional point, optional exponent. No nan/inf/underscores.
+_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
+_TILT_LINE = re.compile(r"\s*TILT\s*=\s*(.*?)\s*\Z", re.IGNORECASE)
+_KEYWORD_LINE = re.compile(r"\s*\[([^\]]*)\](.*)\Z")
+_VERSION_LM63 = re.compile(r"IES(?:NA)?\s*:\s*LM-63-?(\S*)", re.IGNORECASE)
+_VERSION_SHORT = re.compile(r"IESNA\s*(\d{2})\Z", re.IGNORECASE)
+# Bytes that never occur in text: NUL and the C0 controls other than \t \n \v \f \r and
+# Ctrl-Z (0x1A, the DOS end-of-file mark some old files end with).
+_BINARY = re.compile(rb"[\x00-\x08\x0e-\x19\x1b-\x1f\x7f]")
+
+
+
+
+# ----------------------------------------------------------------------------------------------
+# Parsing
+# ----------------------------------------------------------------------------------------------
+def read_ies(source, *, name: str | None = None) -> IESProfile:
+    """Parse an IES LM-63 file.
+
+    source : path (str or os.PathLike) or the file's bytes. name : what to call the file in
+        messages and ``profile.path`` (default: the path; None for bytes).
+    Returns an :class:`IESProfile`; raises IESParseError(path, line, reason) for malformed input.
+    """
+    if isinstance(source, (bytes, bytearray, memoryview)):
+        data = bytes(source)
+        path = name
+    else:
+        path = os.fspath(source)
+        try:
+            with open(path, "rb") as f:
+                data = f.read()
+        except OSError as e:
+            raise IESParseError(name or path, None, f"cannot read file: {e.strerror or e}") from None
+        path = name or path
+    return _parse(data, path)
+
+
+def _decode(data: bytes, path) -> str:
+    m = _BINARY.search(data)
+    if m:
+        line = data.count(b"\n", 0, m.start()) + 1
+        raise IESParseError(path, line, f"binary data (byte 0x{data[m.start()]:02x}): not an IES text file")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        text = data.decode("latin-1")  # every byte decodes; old files carry Latin-1 keywords
+    if text.startswith("\ufeff"):
+        text = text[1:]
+    return text.replace("\r\n", "\n").replace("\r", "\n").rstrip("\x1a")
+
+
+def _version_of(first_line: str) -> tuple[str | None, str | None, list[str]]:
+    """(version, version_line, warnings) of a first line; version None = not a version line."""
+    s = first_line.strip()
+    if s in _STANDARD_TAGS:
+        return _STANDARD_TAGS[s], s, []
+    m = _VERSION_LM63.match(s)
+    if m:
+        digits = re.match(r"\d{2}(?:\d{2})?(?!\d)", m.group(1))
+        year = None
+        if digits:
+            yy = int(digits.group(0))
+            year = yy if yy >= 1000 else (1900 + yy if yy >= 50 else 2000 + yy)
+        if year in _KNOWN_YEARS:
+            return _KNOWN_YEARS[year], s, [f"non-standard version line {s!r}: read as {_KNOWN_YEARS[year]}"]
+        return VERSIONS[-1], s, [f"unknown version line {s!r}: read as {VERSIONS[-1]} (the newest known)"]
+    m = _VERSION_SHORT.match(s)
+    if m:
+        yy = int(m.group(1))
+        year = 1900 + yy if yy >= 50 else 2000 + yy
+        version = _KNOWN_YEARS.get(year, VERSIONS[-1])
+        return version, s, [f"non-standard version line {s!r}: read as {version}"]
+    return None, None, []
+
+
+class _Tokens:
+    """The numbers after the TILT line, each with its 1-based line, consumed in order."""
+
+    def __init__(self, lines: list[str], first_line_no: int, path):
+        toks: list[str] = []
+        line_of: list[int] = []
+        for no, line in enumerate(lines, start=first_line_no):
+            found = _TOKEN.findall(line)
+            if found:
+                toks.extend(found)
+                line_of.extend([no] * len(found))
+        self.toks, self.line_of, self.path = toks, line_of, path
+        self.pos = 0
+        self.end_line = first_line_no + len(lines) - 1
+
+    def remaining(self) -> int:
+        return len(self.toks) - self.pos
+
+    def line(self, k: int | None = None) -> int:
+        k = self.pos if k is None else k
+        if k < len(self.line_of):
+            return self.line_of[k]
+        return self.line_of[-1] if self.line_of else self.end_line
+
+    def error(self, k: int | None, reason: str) -> IESParseError:
+        return IESParseError(self.path, self.line(k), reason)
+
+    def floats(self, n: int, what: str) -> tuple[np.ndarray, int]:
+        """Next n numbers -> ((n,) float64, index of the first); checks each is a finite number."""
+        start = self.pos
+        if n > self.remaining():
+            raise self.error(len(self.toks) - 1 if self.toks else None,
+                             f"file ends inside {what}: expected {n} values, found {self.remaining()}")
+        chunk = self.toks[start:start + n]
+        for k, tok in enumerate(chunk):
+            if not _NUMBER.match(tok):
+                raise self.error(start + k, f"{tok!r} is not a number (reading {what})")
+        vals = np.array(chunk, dtype=np.float64)
+        bad = ~np.isfinite(vals)
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise self.error(start + k, f"{chunk[k]!r} is out of range (reading {what})")
+        self.pos += n
+        return vals, start
+
+    def number(self, what: str) -> float:
+        return float(self.floats(1, what)[0][0])
+
+    def nonnegative(self, what: str, name: str | None = None) -> float:
+        """A number that must be >= 0; ``name`` words the error (default ``what``)."""
+        k = self.pos
+        v = self.number(what)
+        if v < 0:
+            raise self.error(k, f"negative {name or what} {v:g}")
+        return v
+
+    def integer(self, what: str, lo: int, hi: int | None = None) -> int:
+        k = self.pos
+        x = self.number(what)
+        if not x.is_integer():
+            raise self.error(k, f"{what} must be an integer, got {self.toks[k]!r}")
+        if x < lo or (hi is not None and x > hi):
+            rng = f">= {lo}" if hi is None else f"in {lo}..{hi}"
+            raise self.error(k, f"{what} must be {rng}, got {self.toks[k]!r}")
+        return int(x)
+
+
+def _increasing(vals: np.ndarray, start: int, tokens: _Tokens, what: str) -> None:
+    d = np.diff(vals)
+    if d.size and not (d > 0).all():
+        k = int(np.argmax(~(d > 0))) + 1
+        raise tokens.error(start + k, f"{what} must increase strictly: {vals[k - 1]:g} then {vals[k]:g}")
+
+
+def _parse(data: bytes, path) -> IESProfile:
+    if not data.strip():
+        raise IESParseError(path, None, "empty file")
+    text = _decode(data, path)
+    lines = text.split("\n")
+    if not text.strip():
+        raise IESParseError(path, None, "empty file")
+    warnings: list[str] = []
+
+    version, version_line, vwarn = _version_of(lines[0])
+    warnings += vwarn
+    if version is None:
+        version = "LM-63-1986"  # no version line: the first line is already a label
+    keywords: list[tuple[str, str]] = []
+    labels: list[str] = []
+    tilt_index = None
+    for idx in range(1 if version_line is not None else 0, len(lines)):
+        line = lines[idx]
+        m = _TILT_LINE.match(line)
+        if m:
+            tilt_index = idx
+            break
+        k = _KEYWORD_LINE.match(line)
+        if k:
+            kw, value = k.group(1).strip(), k.group(2).strip()
+            if kw.upper() == "MORE":
+                if keywords:
+                    keywords[-1] = (keywords[-1][0], keywords[-1][1] + "\n" + value)
+                else:
+                    warnings.append(f"line {idx + 1}: [MORE] before any keyword, kept as a label")
+                    labels.append(value)
+            else:
+                keywords.append((kw, value))
+        elif line.strip():
+            labels.append(line.strip())
+    if tilt_index is None:
+        last = len(lines) - (1 if lines[-1] == "" else 0)
+        raise IESParseError(path, last, "no TILT= line: the header must end with TILT=NONE, "
+                                              "TILT=INCLUDE or TILT=<filename>")
+    tilt_value = m.group(1)
+    if not tilt_value:
+        raise IESParseError(path, tilt_index + 1, "TILT= has no value (expected NONE, INCLUDE or a file name)")
+    if tilt_value.upper() in ("NONE", "INCLUDE"):
+        tilt = tilt_value.upper()
+    else:
+        tilt = tilt_value
+        warnings.append(f"TILT={tilt_value} refers to an external tilt file, which is not read "
+                        "(tilt factors are not applied)")
+        if version == "LM-63-2019":
+            warnings.append("LM-63-2019 does not allow TILT=<filename>")
+
+    tokens = _Tokens(lines[tilt_index + 1:], tilt_index + 2, path)
+    if tokens.remaining() == 0:
+        raise IESParseError(path, tilt_index + 1, "file ends after the TILT line (no photometric data)")
+    tilt_data = None
+    if tilt == "INCLUDE":
+        geometry = tokens.integer("TILT lamp-to-luminaire geometry", 1, 3)
+        k = tokens.pos
+        n_tilt = tokens.integer("number of TILT angle/factor pairs", 1)
+        if 2 * n_tilt > tokens.remaining():
+            raise tokens.error(k, f"TILT block declares {n_tilt} pairs but only {tokens.remaining()} "
+                                  "values remain in the file")
+        angles, start = tokens.floats(n_tilt, "TILT angles")
+        _increasing(angles, start, tokens, "TILT angles")
+        factors, start = tokens.floats(n_tilt, "TILT multiplying factors")
+        if (factors < 0).any():
+            k = int(np.argmax(factors < 0))
+            raise tokens.error(start + k, f"negative TILT multiplying factor {factors[k]:g}")
+        tilt_data = TiltData(geometry=geometry, angles=angles, factors=factors)
+
+    n_lamps = tokens.integer("number of lamps", 0)
+    lumens = tokens.number("lumens per lamp")
+    multiplier = tokens.nonnegative("candela multiplier")
+    k_nv = tokens.pos
+    nv = tokens.integer("number of vertical angles", 2)
+    nh = tokens.integer("number of horizontal angles", 1)
+    need = 3 + nv + nh + nv * nh
+    if need > tokens.remaining() - 5:  # 5 = rest of record 1
+        raise tokens.error(k_nv, f"header declares {nv} vertical x {nh} horizontal angles, which needs "
+                                 f"{need + 5} more values, but only {tokens.remaining()} remain up to the "
+                                 f"end of the file at line {tokens.line(len(tokens.toks) - 1)} "
+                                 "(truncated file or wrong counts)")
+    k_type = tokens.pos
+    code = tokens.number("photometric type")
+    if not code.is_integer() or int(code) not in TYPE_FROM_CODE:
+        raise tokens.error(k_type, f"unknown photometric type {tokens.toks[k_type]!r} (expected 1 = C, 2 = B, 3 = A)")
+    ptype = TYPE_FROM_CODE[int(code)]
+    k_units = tokens.pos
+    units = tokens.number("units type")
+    if not units.is_integer():
+        raise tokens.error(k_units, f"units type must be an integer, got {tokens.toks[k_units]!r}")
+    units = int(units)
+    if units not in (1, 2):
+        warnings.append(f"line {tokens.line(k_units)}: unknown units type {units} (1 = feet, 2 = metres)")
+    width = tokens.number("luminous opening width")
+    length = tokens.number("luminous opening length")
+    height = tokens.number("luminous opening height")
+    ballast = tokens.nonnegative("ballast factor")
+    k_blp = tokens.pos
+    blp = tokens.nonnegative("ballast-lamp photometric factor / file generation type",
+                             "ballast-lamp photometric factor")
+    if version == "LM-63-2019" and not any(abs(blp - g) < 5e-6 for g in FILE_GENERATION_TYPES):
+        warnings.append(f"line {tokens.line(k_blp)}: unknown LM-63-2019 file generation type {blp:g}")
+    watts = tokens.number("input watts")
+
+    vert, start_v = tokens.floats(nv, "vertical angles")
+    _increasing(vert, start_v, tokens, "vertical angles")
+    horiz, start_h = tokens.floats(nh, "horizontal angles")
+    _increasing(horiz, start_h, tokens, "horizontal angles")
+    try:
+        warnings += [f"line {tokens.line(start_v)}: {w}" for w in vertical_warnings(ptype, vert)]
+    except ValueError as e:
+        raise tokens.error(start_v, str(e)) from None
+    try:
+        warnings += [f"line {tokens.line(start_h)}: {w}" for w in horizontal_symmetry(ptype, horiz)[1]]
+    except ValueError as e:
+        raise tokens.error(start_h, str(e)) from None
+    cd, start_c = tokens.floats(nv * nh, "candela values")
+    if (cd < 0).any():
+        k = int(np.argmax(cd < 0))
+        raise tokens.error(start_c + k, f"negative candela value {cd[k]:g}")
+    cd = cd + 0.0  # -0.0 -> 0.0
+    if tokens.remaining():
+        warnings.append(f"line {tokens.line()}: {tokens.remaining()} values after the candela table ignored")
+
+    profile = IESProfile(
+        version=version, version_line=version_line, keywords=keywords, labels=labels, tilt=tilt,
+        tilt_data=tilt_data, n_lamps=n_lamps, lumens_per_lamp=lumens, candela_multiplier=multiplier,
+        photometric_type=ptype, units_type=units, width=width, length=length, height=height,
+        ballast_factor=ballast, ballast_lamp_factor=blp, input_watts=watts, vertical_angles=vert,
+        horizontal_angles=horiz, candela=cd.reshape(nh, nv), path=path, warnings=warnings)
+    peak = float(cd.max()) * profile.scale
+    if peak > MAX_CANDELA:
+        raise tokens.error(start_c + int(np.argmax(cd)),
+                           f"peak intensity {peak:g} cd (candela x factors) is not plausible")
+    if ptype == "C" and profile.symmetry == "none" and horiz[-1] - horiz[0] > 360.0 - ANGLE_TOL:
+        seam = float(np.max(np.abs(profile.candela[-1] - profile.candela[0])))
+        if seam > 1e-9 * max(float(cd.max()), 1e-300):
+            warnings.append(f"the {horiz[-1]:g} and {horiz[0]:g} planes differ by up to {seam:g} cd; "
+                            "both kept as written")
+    return profile
+
+

@@ -1,0 +1,114 @@
+"""The :class:`Scene` record the bake reads: instances and lights as plain arrays, and their names."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import re
+import unicodedata
+
+import numpy as np
+
+from ..photometry.profile import IESProfile
+from .gltf_read import GltfAsset
+
+
+@dataclass
+class Instance:
+    """One node's mesh in world space (one lightmap).
+
+    name : str, unique and filesystem-safe (see module docstring); node, mesh : glTF indices
+    world_from_node : (4, 4) float64
+    positions : (n, 3) float32, metres, world
+    normals : (n, 3) float32, unit, world
+    uvs : (n, 2) float32, lightmap UV, glTF convention ((0, 0) = image top-left)
+    triangles : (m, 3) uint32, counter-clockwise seen from the front (winding fixed for det < 0)
+    """
+
+    name: str
+    node: int
+    mesh: int
+    world_from_node: np.ndarray
+    positions: np.ndarray
+    normals: np.ndarray
+    uvs: np.ndarray
+    triangles: np.ndarray
+
+
+@dataclass
+class Light:
+    """A photometric point light.
+
+    name : str; node : glTF node index
+    index : index into the ``EXT_lights_ies`` lights array (-1 for KHR_lights_punctual)
+    position : (3,) float64, metres, world
+    world_from_light : (3, 3) float64, orthonormal, det +1 (light frame: photometric (0, 0) = -Z)
+    profile : the IESProfile; profile_key : index into ``Scene.profiles`` (shared profiles share it)
+    multiplier : float >= 0; color : (3,) float64 in [0, 1], linear RGB
+    """
+
+    name: str
+    node: int
+    index: int
+    position: np.ndarray
+    world_from_light: np.ndarray
+    profile: IESProfile
+    profile_key: int
+    multiplier: float
+    color: np.ndarray
+
+
+@dataclass
+class Scene:
+    """Everything a bake needs, as plain arrays. ``asset`` is the parsed document (for writing the
+    baked glTF); ``warnings`` are human-readable notes, each starting with a JSON pointer."""
+
+    path: str | None
+    instances: list[Instance]
+    lights: list[Light]
+    profiles: list[IESProfile]
+    asset: GltfAsset | None = None
+    warnings: list[str] = field(default_factory=list)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """World AABB (lo, hi), (3,) float64 metres, of all instance positions (zeros if none)."""
+        if not self.instances:
+            return np.zeros(3), np.zeros(3)
+        lo = np.min([i.positions.min(axis=0) for i in self.instances], axis=0).astype(np.float64)
+        hi = np.max([i.positions.max(axis=0) for i in self.instances], axis=0).astype(np.float64)
+        return lo, hi
+
+
+# --------------------------------------------------------------------------------------------
+# Names
+
+_UNSAFE = re.compile(r"[^A-Za-z0-9._-]+")
+_DEVICE_NAMES = {"CON", "PRN", "AUX", "NUL", *(f"COM{i}" for i in range(1, 10)), *(f"LPT{i}" for i in range(1, 10))}
+_MAX_NAME = 100
+
+
+def safe_name(raw, fallback: str) -> str:
+    """A filesystem-safe version of ``raw`` (rules in the module docstring)."""
+    s = raw if isinstance(raw, str) else ""
+    s = unicodedata.normalize("NFKD", s).encode("ascii", "ignore").decode("ascii")
+    s = _UNSAFE.sub("_", s)
+    s = re.sub(r"^\.+", lambda m: "_" * len(m.group()), s)
+    s = s.rstrip(".")[:_MAX_NAME].rstrip(".")
+    if not s.strip("_"):
+        s = fallback
+    if s.split(".")[0].upper() in _DEVICE_NAMES:
+        s += "_"
+    return s
+
+
+class UniqueNames:
+    def __init__(self):
+        self.used: set[str] = set()
+
+    def __call__(self, name: str) -> str:
+        out, k = name, 0
+        while out.lower() in self.used:
+            k += 1
+            out = f"{name}_{k}"
+        self.used.add(out.lower())
+        return out
+
+
