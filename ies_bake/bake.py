@@ -51,6 +51,8 @@ class InstanceResult:
     coverage : (H, W) float32 in [0, 1], the covered fraction of each texel (not dilated)
     stats : texels_covered, lux_min / lux_mean / lux_max (of the texel's mean over R, G, B, over
             covered texels), samples, invalid_samples, overlap_samples
+    layers : name -> (H, W, 3) float32 lux, stored in the EXR beside R, G, B as ``<name>.R/G/B``
+             (``direct`` and ``indirect`` with bounces; ``group.<name>`` per light group)
     """
 
     name: str
@@ -60,6 +62,7 @@ class InstanceResult:
     irradiance: np.ndarray
     coverage: np.ndarray
     stats: dict
+    layers: dict = field(default_factory=dict)
 
 
 @dataclass

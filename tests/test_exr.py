@@ -151,3 +151,27 @@ def test_rejects_bad_shapes_and_attributes(tmp_path):
         write_exr(tmp_path / "x.exr", np.zeros((4, 4, 3), np.float32), attributes={"obj": object()})
     assert not (tmp_path / "x.exr").exists()
     assert exr.PREFIX == "ies_bake:"
+
+
+def test_layers_round_trip_beside_rgb(tmp_path):
+    rng = np.random.default_rng(3)
+    rgb = rng.random((5, 7, 3), dtype=np.float32)
+    direct = rng.random((5, 7, 3), dtype=np.float32)
+    indirect = rgb - direct
+    path = tmp_path / "layers.exr"
+    exr.write_exr(path, rgb, np.ones((5, 7), np.float32), layers={"direct": direct, "indirect": indirect,
+                                                                   "group.desk": direct * 0.5})
+    img = exr.read_exr(path)
+    assert sorted(img.layers) == ["direct", "group.desk", "indirect"]
+    assert np.array_equal(img.rgb, rgb)
+    assert np.array_equal(img.layers["direct"], direct)
+    assert np.array_equal(img.layers["indirect"], indirect)
+    assert np.array_equal(img.layers["group.desk"], direct * 0.5)
+    assert {"direct.R", "direct.G", "direct.B", "R", "G", "B", "A"} <= {c.name for c in img.header["channels"]}
+
+
+@pytest.mark.parametrize("name", ["R", "", "a b", "x/y", 3])
+def test_bad_layer_names_are_refused(tmp_path, name):
+    rgb = np.zeros((2, 2, 3), np.float32)
+    with pytest.raises(ValueError, match="layer name"):
+        exr.write_exr(tmp_path / "bad.exr", rgb, layers={name: rgb})

@@ -1,6 +1,11 @@
 """OpenEXR lightmaps: R, G, B (irradiance, lux) and optional A (coverage), ZIP compressed,
 float32 or half, with ies_bake metadata in the header.
 
+Layers: further (H, W, 3) images are stored beside R, G, B as channels ``<layer>.R``,
+``<layer>.G``, ``<layer>.B`` (the OpenEXR layer convention, which exrheader, oiiotool, Blender and
+Nuke show as layers), e.g. ``direct`` and ``indirect`` when bounces are baked, ``group.<name>``
+per light group. :func:`read_exr` returns them in :attr:`ExrImage.layers`.
+
 Header attributes: every key of ``attributes`` is stored as ``ies_bake:<key>``. ``str`` values
 and ``int`` values within int32 are stored natively (readable by any EXR tool); everything else
 (float -- EXR float attributes are 32-bit --, bool, large int, None, dict, list, tuple) is stored
@@ -15,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 import json
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +29,7 @@ from .. import atomic
 from ..errors import BakeError
 
 PREFIX = "ies_bake:"
+_LAYER_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\-]*\Z")
 _JSON_KEYS = PREFIX + "json"
 _INT32 = (-(2 ** 31), 2 ** 31 - 1)
 
@@ -33,13 +40,15 @@ class ExrImage:
 
     rgb : (H, W, 3) float32, lux; alpha : (H, W) float32 coverage, or None;
     attributes : the ies_bake header attributes, prefix removed, values decoded;
-    header : every header attribute as the OpenEXR bindings return it (compression, channels, ...).
+    header : every header attribute as the OpenEXR bindings return it (compression, channels, ...);
+    layers : layer name -> (H, W, 3) float32 (channels ``<name>.R/G/B``), in name order.
     """
 
     rgb: np.ndarray
     alpha: np.ndarray | None
     attributes: dict
     header: dict = field(default_factory=dict)
+    layers: dict = field(default_factory=dict)
 
 
 _HALF_MAX = float(np.finfo(np.float16).max)   # 65504
@@ -53,9 +62,12 @@ def _channel(a: np.ndarray, dtype) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=dtype)
 
 
-def write_exr(path, rgb, alpha=None, *, half: bool = False, attributes: dict | None = None) -> None:
+def write_exr(path, rgb, alpha=None, *, half: bool = False, attributes: dict | None = None,
+              layers: dict | None = None) -> None:
     """Write ``rgb`` (H, W, 3) and optional ``alpha`` (H, W) to ``path`` atomically (temporary
     file in the target folder, then os.replace), ZIP compression, FLOAT or HALF channels.
+    ``layers`` : name -> (H, W, 3), written as channels ``<name>.R/G/B`` (names of letters,
+    digits, ``_ - .``; not R, G, B or A).
 
     With ``half=True`` finite values beyond the half-float range are clamped to +-65504 (not
     turned into infinity). ``attributes`` : see the module docstring."""
@@ -73,6 +85,14 @@ def write_exr(path, rgb, alpha=None, *, half: bool = False, attributes: dict | N
     channels = {name: _channel(rgb[..., i], dtype) for i, name in enumerate("RGB")}
     if alpha is not None:
         channels["A"] = _channel(alpha, dtype)
+    for name, image in (layers or {}).items():
+        image = np.asarray(image)
+        if not isinstance(name, str) or not _LAYER_NAME.match(name) or name in ("R", "G", "B", "A"):
+            raise ValueError(f"layer name {name!r} is not a valid EXR layer name")
+        if image.shape != rgb.shape:
+            raise ValueError(f"layer {name!r} {image.shape} must match rgb {rgb.shape}")
+        for i, c in enumerate("RGB"):
+            channels[f"{name}.{c}"] = _channel(image[..., i], dtype)
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
     header.update(_encode_attributes(attributes or {}))
 
@@ -134,7 +154,12 @@ def read_exr(path) -> ExrImage:
                                           f"found {', '.join(sorted(chans)) or 'none'}")
     rgb = np.stack([chans[c].astype(np.float32) for c in "RGB"], axis=-1)
     alpha = chans["A"].astype(np.float32) if "A" in chans else None
-    return ExrImage(rgb, alpha, _decode_attributes(path, header), header)
+    layers = {}
+    for name in sorted({c.rsplit(".", 1)[0] for c in chans if "." in c}):
+        parts = [chans.get(f"{name}.{c}") for c in "RGB"]
+        if all(p is not None for p in parts):
+            layers[name] = np.stack([p.astype(np.float32) for p in parts], axis=-1)
+    return ExrImage(rgb, alpha, _decode_attributes(path, header), header, layers)
 
 
 def _decode_attributes(path, header: dict) -> dict:

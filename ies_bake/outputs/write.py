@@ -28,7 +28,7 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None)
                "report": None}
     for r in result.instances:
         path = out / f"{r.name}.exr"
-        write_exr(path, r.irradiance, r.coverage, half=settings.half, attributes={
+        write_exr(path, r.irradiance, r.coverage, half=settings.half, layers=r.layers, attributes={
             "units": "lux (lm/m^2) per channel; A = texel coverage",
             "version": __version__,
             "instance": r.name,
