@@ -28,6 +28,7 @@ import itertools
 import time
 
 import numpy as np
+from tqdm import tqdm
 
 from .device import make_backend
 from .device.limits import PAIR_BUDGET, RAY_BATCH
@@ -204,6 +205,26 @@ def _bake_tile(run: _Run, tex, a: int, b: int, starts: np.ndarray, img: np.ndarr
         cov[texel] = e[:, 3]
 
 
+def _stop_helper(helper: ThreadPoolExecutor, vis_state: dict) -> None:
+    """Stop the helper thread at the end of a bake. A bake that failed before it took the BVH
+    (a device-setup error, a bad profile) does not wait for the build: the job is cancelled if
+    it has not started, else the visibility object is closed by the helper when it finishes."""
+    job, vis = vis_state["job"], vis_state["vis"]
+    if job is not None and vis is None:
+        if not job.cancel():
+            job.add_done_callback(_close_built)
+        helper.shutdown(wait=False, cancel_futures=True)
+        return
+    helper.shutdown(wait=True)
+    if vis is not None:
+        vis.close()
+
+
+def _close_built(job) -> None:
+    if not job.cancelled() and job.exception() is None:
+        job.result().close()
+
+
 def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None = None) -> BakeResult:
     """Bake direct irradiance lightmaps.
 
@@ -225,16 +246,17 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
     # One helper thread takes the single-threaded work that can overlap the main thread's: the
     # BVH build while the profiles are resampled, the kernels built and the first band
     # rasterised, then each next band's rasterisation while the current band is lit and traced
-    # (see _bands). A stage's time is the main thread's wait for it, i.e. the part the overlap
-    # did not hide.
+    # (see layout.bands). A stage's time is the main thread's wait for it, i.e. the part the
+    # overlap did not hide.
     helper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ies_bake-helper")
-    vis = backend = None
-    bar = None
-    exits = ExitStack()
-    try:
-        vis_job = None
+    vis_state: dict = {"job": None, "vis": None}
+    # ExitStack, not try/finally: the exception reaches pooled_runner, which then discards the
+    # runner instead of pooling it. Callbacks run last-registered first, so the backend hands its
+    # mappings back before the runner is released, and the helper is stopped last.
+    with ExitStack() as exits:
+        exits.callback(_stop_helper, helper, vis_state)
         if settings.shadows or settings.inside_rays > 0:
-            vis_job = helper.submit(EmbreeVisibility, scene, threads=settings.threads)
+            vis_state["job"] = helper.submit(EmbreeVisibility, scene, threads=settings.threads)
         with stages("profiles"):
             grid_cache: dict[int, object] = {}
 
@@ -250,26 +272,24 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
             if settings.device != "numpy":
                 runner = exits.enter_context(pooled_runner(settings.device))
             backend = make_backend(pack, settings.device, runner=runner)
+            exits.callback(backend.close)
         sizes = [lightmap_size(inst, settings) for inst in scene.instances]
         band_source = bands(scene, sizes, settings, stages, helper)
         first = next(band_source, None)              # rasterised here, while the helper builds the BVH
         eps = settings.shadow_bias
-        if vis_job is not None:
+        vis = None
+        if vis_state["job"] is not None:
             with stages("bvh_build"):
-                vis = vis_job.result()
+                vis = vis_state["vis"] = vis_state["job"].result()
             if eps is None:
                 eps = scene_epsilon(scene)
         eps = float(eps if eps is not None else 1e-5)
 
         L = pack.count
         S = settings.samples
-        try:
-            from tqdm import tqdm
-
-            bar = tqdm(total=sum(w * h for w, h in sizes), unit="texel", unit_scale=True, desc="baking",
-                       disable=(None if progress is None else not progress), leave=False)
-        except ImportError:  # progress is a nicety; the bake does not depend on it
-            bar = None
+        bar = tqdm(total=sum(w * h for w, h in sizes), unit="texel", unit_scale=True, desc="baking",
+                   disable=(None if progress is None else not progress), leave=False)
+        exits.callback(bar.close)
         run = _Run(settings, backend, vis, eps, L, max(S * S, min(settings.tile_size, PAIR_BUDGET // max(L, 1))),
                    stages, bar)
         results = _bake_bands(run, scene, sizes, itertools.chain([first] if first else [], band_source))
@@ -277,15 +297,6 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
         if runner is not None:     # read before the runner goes back to the pool
             kernel_times = {"build": runner.times.build_seconds, **runner.times.kernel_seconds}
             reused = runner.reused
-    finally:
-        helper.shutdown(wait=True)
-        if bar is not None:
-            bar.close()
-        if vis is not None:
-            vis.close()
-        if backend is not None:
-            backend.close()
-        exits.close()
 
     report = bake_report(scene, settings, pack, results, run.totals, eps, backend, kernel_times, reused,
                          stages, t_start, c_start)

@@ -11,6 +11,7 @@ import numpy as np
 
 from .errors import BakeError
 from .raster.spans import Rasterizer
+from .scene.geometry import uv_area, world_area
 from .settings import BakeSettings
 
 
@@ -20,14 +21,11 @@ def lightmap_size(instance, settings: BakeSettings) -> tuple[int, int]:
     to a multiple of 4 and clamped to [min_size, max_size]."""
     if settings.resolution is not None:
         return settings.resolution, settings.resolution
-    p = instance.positions.astype(np.float64)[instance.triangles]
-    uv = instance.uvs.astype(np.float64)[instance.triangles]
-    world = 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1).sum()
-    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
-    uv_area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
-    if not (uv_area > 0):
+    world = world_area(instance.positions, instance.triangles)
+    uv = uv_area(instance.uvs, instance.triangles)
+    if not (uv > 0):
         raise BakeError(None, f"instance {instance.name!r}", "its lightmap UVs have zero area")
-    n = math.ceil(math.sqrt(world / uv_area) * settings.texel_density)
+    n = math.ceil(math.sqrt(world / uv) * settings.texel_density)
     n = -(-n // 4) * 4
     n = int(min(max(n, settings.min_size), settings.max_size))
     return n, n

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from ies_bake.errors import BakeError
-from ies_bake.raster import Texels, coverage_image, rasterize, row_tiles
+from ies_bake.raster import Texels, rasterize
+from raster_helpers import coverage_image, row_tiles
 
 FIELDS = ("positions", "normals", "geo_normals", "pixel", "weight", "triangle")
 

@@ -99,10 +99,13 @@ def test_multiplier_color_defaults_and_clamping(tmp_path):
     li = b.add_ies_profile(isotropic_profile(5.0))
     b.add_node(light=li, multiplier=2.5, color=(2.0, -1.0, 0.25), name="A")
     b.add_node(light=li, multiplier=0.0, name="B")
-    a, c = _load(b, tmp_path).lights
+    s = _load(b, tmp_path)
+    a, c = s.lights
     assert a.multiplier == 2.5 and c.multiplier == 0.0
     np.testing.assert_array_equal(a.color, [1.0, 0.0, 0.25])
     np.testing.assert_array_equal(c.color, [1.0, 1.0, 1.0])
+    assert a.multiplier == 2.5                      # clamping never moves energy into the multiplier
+    assert sum("/color: [2.0, -1.0, 0.25] clamped to [0, 1]" in w for w in s.warnings) == 1
     assert a.color.dtype == np.float64 and a.position.dtype == np.float64
 
 
@@ -170,12 +173,14 @@ def test_punctual_point_color_fold_range_and_directional(tmp_path):
     s = _load(b, tmp_path)
     assert [l.name for l in s.lights] == ["bulb", "bulb2"]
     bulb = s.lights[0]
-    assert bulb.index == -1 and bulb.multiplier == 2.0
-    np.testing.assert_array_equal(bulb.color, [1.0, 0.5, 0.25])
+    # the same rule as EXT_lights_ies: components clamped to [0, 1], with a warning
+    assert bulb.index == -1 and bulb.multiplier == 1.0
+    np.testing.assert_array_equal(bulb.color, [1.0, 1.0, 0.5])
+    assert any("/extensions/KHR_lights_punctual/lights/0/color: [2.0, 1.0, 0.5] clamped" in w for w in s.warnings)
     np.testing.assert_allclose(bulb.position, [1, 2, 3])
     np.testing.assert_allclose(bulb.profile.intensity(np.random.default_rng(0).normal(size=(50, 3))), 40.0)
     assert bulb.profile_key == s.lights[1].profile_key == 0 and len(s.profiles) == 1
-    assert "/extensions/KHR_lights_punctual/lights/0/range: ignored" in s.warnings[0]
+    assert any("/extensions/KHR_lights_punctual/lights/0/range: ignored" in w for w in s.warnings)
     assert any(w.startswith("/extensions/KHR_lights_punctual/lights/1: directional lights are not supported")
                for w in s.warnings)
     assert sum("range" in w for w in s.warnings) == 1          # once per light, not per node

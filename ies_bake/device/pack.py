@@ -5,6 +5,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import BakeError
+
 
 @dataclass
 class LightsPack:
@@ -49,18 +51,20 @@ def pack_lights(lights, grid_for) -> LightsPack:
         light = lights[i]
         grid = grid_for(light)
         if id(grid) not in offsets:
+            size = int(np.size(grid.values))
+            if total + size >= 2**31:       # checked before copying: the offsets are int32
+                raise BakeError(None, "--profile-resolution", f"the profile grids need more than 2^31 floats "
+                                f"({len(offsets) + 1} distinct grids), more than the kernels address; "
+                                "lower --profile-resolution")
             offsets[id(grid)] = total
-            flat = np.ascontiguousarray(grid.values, dtype=np.float32).ravel()
-            chunks.append(flat)
-            total += flat.size
+            chunks.append(np.ascontiguousarray(grid.values, dtype=np.float32).ravel())
+            total += size
         pos[n, :3] = light.position
         rot[n, :, :3] = np.asarray(light.world_from_light, np.float64).T  # orthonormal: inverse = T
         goff[n] = offsets[id(grid)]
         gres[n] = grid.resolution
         rgb[n, :3] = light.multiplier * np.clip(np.asarray(light.color, np.float64), 0.0, 1.0)
         grids_per_light.append(grid)
-    if total >= 2**31:
-        raise ValueError("profile grids exceed 2^31 floats; lower profile_resolution")
     grids = np.concatenate(chunks) if chunks else np.zeros(1, np.float32)
     return LightsPack(pos, rot, goff, gres, grids, rgb, np.asarray(keep, np.int64), grids_per_light)
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from importlib import resources
-import os
 from pathlib import Path
 import threading
 import time
@@ -236,6 +235,9 @@ class Runner:
 #: Idle runners per device selector, kept for the process's later bakes (see pooled_runner).
 _POOL: dict[str, list] = {}
 _POOL_LOCK = threading.Lock()
+#: Idle runners kept per device selector. Each holds a context, a program and its host arrays
+#: (tens of MB after a big bake), so the pool keeps only as many as concurrent bakes usually need.
+POOL_LIMIT = 2
 
 
 @contextmanager
@@ -244,7 +246,11 @@ def pooled_runner(device_spec: str = "auto"):
     kept for the next bake in this process: creating the context and building the program costs
     0.05-0.1 s (from PoCL's binary cache), which an editor or engine that re-bakes in one process
     pays once. Concurrent bakes each get their own runner. Its timers restart at zero
-    (build_seconds stays 0 when the program was already built)."""
+    (build_seconds stays 0 when the program was already built).
+
+    A runner whose block raised is discarded, never pooled: its queue or mapped buffers may be in
+    any state. At most :data:`POOL_LIMIT` idle runners are kept per selector (the others are
+    dropped); :func:`release_pooled_runners` empties the pool."""
     with _POOL_LOCK:
         idle = _POOL.setdefault(device_spec, [])
         runner = idle.pop() if idle else None
@@ -253,14 +259,17 @@ def pooled_runner(device_spec: str = "auto"):
     else:
         runner.times = KernelTimes()
         runner.reused = True
-    try:
-        yield runner
-    finally:
-        with _POOL_LOCK:
-            _POOL.setdefault(device_spec, []).append(runner)
+    yield runner                         # an exception propagates here and skips the pooling
+    with _POOL_LOCK:
+        idle = _POOL.setdefault(device_spec, [])
+        if len(idle) < POOL_LIMIT:
+            idle.append(runner)
 
 
-def pocl_env_defaults() -> None:
-    """Keep PoCL's kernel cache in a writable place even where $HOME is read-only (CI, containers)."""
-    if "POCL_CACHE_DIR" not in os.environ and not os.access(os.path.expanduser("~"), os.W_OK):
-        os.environ["POCL_CACHE_DIR"] = os.path.join(os.environ.get("TMPDIR", "/tmp"), "ies_bake-pocl")
+def release_pooled_runners() -> int:
+    """Drop every idle pooled runner (their contexts, programs and buffers are freed when the
+    last reference goes). Returns how many were dropped. Runners in use are not affected."""
+    with _POOL_LOCK:
+        n = sum(len(v) for v in _POOL.values())
+        _POOL.clear()
+    return n

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import json
-import os
 import re
 from pathlib import Path
 
@@ -27,6 +26,7 @@ import numpy as np
 
 from .. import atomic
 from ..errors import BakeError
+from ..jsonutil import json_default
 
 PREFIX = "ies_bake:"
 _LAYER_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.\-]*\Z")
@@ -115,23 +115,13 @@ def _encode_attributes(attributes: dict) -> dict:
             out[name] = int(value)
         else:
             try:
-                out[name] = json.dumps(value, default=_json_default, sort_keys=True)
+                out[name] = json.dumps(value, default=json_default, sort_keys=True)
             except (TypeError, ValueError) as e:
                 raise ValueError(f"attribute {key!r}: cannot store {type(value).__name__}: {e}") from e
             json_keys.append(name)
     if json_keys:
         out[_JSON_KEYS] = sorted(json_keys)
     return out
-
-
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, os.PathLike):
-        return os.fspath(o)
-    raise TypeError(f"{type(o).__name__} is not JSON serialisable")
 
 
 def read_exr(path) -> ExrImage:

@@ -52,8 +52,12 @@ def bake_report(scene, settings, pack, results, totals, eps, backend, kernel_tim
         "seconds": {**stages.seconds, "total": time.perf_counter() - t_start},
         "cpu_seconds": {**stages.cpu_seconds, "total": time.process_time() - c_start},
         "settings": settings.to_dict(),
+        "uv_set": int(scene.uv_set),
         "warnings": list(getattr(scene, "warnings", [])),
     }
+    if settings.uv_set != scene.uv_set:
+        report["warnings"].append(f"settings.uv_set={settings.uv_set} does not apply: the scene was loaded with "
+                                  f"TEXCOORD_{scene.uv_set}, which is what was baked and what the outputs name")
     overlaps = [r.name for r in results if r.stats["overlap_samples"]]
     if overlaps:
         report["warnings"].append("overlapping lightmap UVs in: " + ", ".join(overlaps))

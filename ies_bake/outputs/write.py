@@ -34,6 +34,7 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None)
             "instance": r.name,
             "node": int(r.node),
             "settings": settings.to_dict(),
+            "uv_set": report["uv_set"],
             "lights": report["lights"],
         })
         written["exr"].append(str(path))
@@ -46,7 +47,7 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None)
         stem = scene_name or (Path(scene.path).stem if scene.path else "scene")
         gpath = out / f"{stem}.baked.gltf"
         write_baked_gltf(asset, gpath, {
-            int(r.node): {"uri": f"{r.name}.exr", "texCoord": settings.uv_set} for r in result.instances
+            int(r.node): {"uri": f"{r.name}.exr", "texCoord": report["uv_set"]} for r in result.instances
         })
         written["gltf"] = str(gpath)
     report["seconds"] = {**report["seconds"], "write": time.perf_counter() - t0}

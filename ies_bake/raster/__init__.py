@@ -39,13 +39,13 @@ Memory
     bytes per point of a band) and 40 bytes of float64 per sample of a band. The returned
     :class:`Texels` costs 48 bytes per sample, allocated once at an upper bound (rows x W x S^2
     samples of address space, only the used part resident). For big lightmaps call
-    :func:`rasterize` once per tile of :func:`row_tiles` with ``rows=(r0, r1)``: the samples of a
+    one :class:`Rasterizer` band by band (``rows(r0, r1)``, as the bake does): the samples of a
     tile are exactly the full raster's samples restricted to those rows (same order, same values),
     and ``overlap_samples`` of the tiles add up to the full raster's.
 """
 from __future__ import annotations
 
 from .spans import Rasterizer, rasterize
-from .texels import Texels, coverage_image, row_tiles
+from .texels import Texels
 
-__all__ = ["Texels", "Rasterizer", "rasterize", "coverage_image", "row_tiles"]
+__all__ = ["Texels", "Rasterizer", "rasterize"]

@@ -50,9 +50,9 @@ mirrored. A warning says so. Profiles are parsed once per light index (``Scene.p
 is isotropic at ``intensity`` cd; ``spot`` is a rotationally symmetric Type C profile following the
 spec's recommended falloff ``I(theta) = intensity * clamp((cos theta - cos outer) * s, 0, 1)^2``
 with ``s = 1 / max(0.001, cos inner - cos outer)``, sampled every (outer - inner) / 64 across the
-penumbra so the profile's angle-linear interpolation is within ~1e-4 of it. ``color`` is clamped
-below at 0; a colour above 1 is folded into ``multiplier`` (``multiplier = max(color)``, ``color /=
-max``) so the product is unchanged and ``color`` stays in [0, 1]. ``range`` is ignored with a warning
+penumbra so the profile's angle-linear interpolation is within ~1e-4 of it. ``color`` follows
+the same rule as EXT_lights_ies: each component is clamped to [0, 1], as both specs say, with a
+warning naming the pointer when a file's colour was outside (``lights.light_color``). ``range`` is ignored with a warning
 (ies_bake keeps the physical inverse-square law); ``directional`` lights are skipped with a warning.
 """
 from __future__ import annotations

@@ -8,8 +8,8 @@ import numpy as np
 from ..errors import BakeError, GltfError
 from ..photometry.profile import IESProfile
 from .gltf_format import UNDERSTOOD_EXTENSIONS
-from .gltf_read import GltfAsset, as_object, get_index, get_int, get_number, get_numbers, read_asset
-from .lights import ies_profile, light_list, light_rotation, punctual_profile
+from .gltf_read import GltfAsset, as_object, get_index, get_int, get_number, read_asset
+from .lights import ies_profile, light_color, light_list, light_rotation, punctual_profile
 from .meshes import Primitive, decode_mesh, mesh_instance, mesh_with_uvs
 from .model import Instance, Light, Scene, UniqueNames, safe_name
 from .nodes import scene_nodes
@@ -105,7 +105,7 @@ def build_scene(asset: GltfAsset, *, uv_set: int = 1, generate_uvs: bool = False
         if "EXT_lights_ies" in exts:
             lptr, ext, li = _node_light(path, exts, "EXT_lights_ies", nptr, ies_lights)
             multiplier = get_number(path, ext, "multiplier", lptr, 1.0, minimum=0.0)
-            color = np.clip(get_numbers(path, ext, "color", lptr, 3, np.ones(3)), 0.0, 1.0)
+            color = light_color(path, ext, lptr, warnings)
             key = ("ies", li)
             if key not in profile_keys:
                 profile_keys[key] = len(profiles)
@@ -127,7 +127,8 @@ def build_scene(asset: GltfAsset, *, uv_set: int = 1, generate_uvs: bool = False
                 entry_name = khr_lights[li].get("name") if isinstance(khr_lights[li], dict) else None
                 lights.append(_make_light(world, node_index, -1, raw_name or entry_name, fallback, profiles,
                                           profile_keys[key], multiplier, color, light_names, warnings))
-    return Scene(path=path, instances=instances, lights=lights, profiles=profiles, asset=asset, warnings=warnings)
+    return Scene(path=path, instances=instances, lights=lights, profiles=profiles, asset=asset, warnings=warnings,
+                 uv_set=uv_set)
 
 
 def _make_light(world, node_index, index, raw_name, fallback, profiles, key, multiplier, color, names,

@@ -51,6 +51,7 @@ import urllib.parse
 import numpy as np
 
 from .. import atomic
+from ..jsonutil import json_default
 from .gltf_format import (
     ARRAY_BUFFER,
     CHUNK_BIN,
@@ -65,19 +66,11 @@ from .gltf_format import (
 )
 
 
-def _json_default(v):
-    if isinstance(v, np.generic):
-        return v.item()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    raise TypeError(f"{type(v).__name__} is not JSON serialisable")
-
-
 def dump_json(doc: dict, *, compact: bool = False) -> bytes:
     """UTF-8 JSON of a glTF document (numpy scalars and arrays allowed; NaN refused)."""
     if compact:
-        return json.dumps(doc, separators=(",", ":"), allow_nan=False, default=_json_default).encode("utf-8")
-    return json.dumps(doc, indent=1, allow_nan=False, default=_json_default).encode("utf-8")
+        return json.dumps(doc, separators=(",", ":"), allow_nan=False, default=json_default).encode("utf-8")
+    return json.dumps(doc, indent=1, allow_nan=False, default=json_default).encode("utf-8")
 
 
 def pack_glb(doc: dict, blob: bytes) -> bytes:

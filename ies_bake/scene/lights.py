@@ -83,6 +83,20 @@ def spot_profile(intensity: float, inner: float, outer: float, *, name: str | No
                                   ("_OUTER_CONE_RAD", repr(float(outer)))])
 
 
+def light_color(path, obj: dict, ptr: str, warnings: list[str]) -> np.ndarray:
+    """The ``color`` of a light object, (3,) float64 linear RGB in [0, 1] (default white).
+
+    Both EXT_lights_ies and KHR_lights_punctual define the colour as a per-channel factor in
+    [0, 1]; components outside are clamped to it (as the specs say) and a warning names the
+    pointer, so a colour never changes a light's energy silently."""
+    raw = get_numbers(path, obj, "color", ptr, 3, np.ones(3))
+    color = np.clip(raw, 0.0, 1.0)
+    if not np.array_equal(color, raw):
+        warnings.append(f"{ptr}/color: {[float(c) for c in raw]} clamped to [0, 1] as the spec says; "
+                        "use the multiplier (EXT_lights_ies) or intensity for brighter lights")
+    return color
+
+
 def punctual_profile(asset: GltfAsset, i: int, warnings: list[str]):
     """(profile or None for skipped lights, color (3,), multiplier) of KHR_lights_punctual light i."""
     path = asset.path
@@ -94,11 +108,8 @@ def punctual_profile(asset: GltfAsset, i: int, warnings: list[str]):
     if kind not in ("point", "spot", "directional"):
         raise GltfError(path, ptr + "/type", f"unknown light type {kind!r}")
     intensity = get_number(path, entry, "intensity", ptr, 1.0, minimum=0.0)
-    color = np.clip(get_numbers(path, entry, "color", ptr, 3, np.ones(3)), 0.0, None)
+    color = light_color(path, entry, ptr, warnings)
     multiplier = 1.0
-    if color.max() > 1.0:
-        multiplier = float(color.max())
-        color = color / multiplier
     if "range" in entry:
         rng = get_number(path, entry, "range", ptr)
         if rng <= 0:

@@ -8,6 +8,7 @@ import numpy as np
 from ..errors import GltfError
 from .accessors import accessor_info, read_accessor
 from .gltf_read import GltfAsset, as_object, get_index, get_int, get_list, get_numbers
+from .geometry import uv_area
 from .model import Instance
 
 _MODE_NAMES = {0: "POINTS", 1: "LINES", 2: "LINE_LOOP", 3: "LINE_STRIP", 4: "TRIANGLES",
@@ -132,11 +133,8 @@ def _uv_problem(prims: list[Primitive], uv_set: int) -> tuple[int, str] | None:
     for p in prims:
         if p.uvs is None:
             return p.index, f"has no TEXCOORD_{uv_set} for lightmap UVs"
-    area = 0.0
-    for p in prims:
-        a, b, c = (p.uvs[p.triangles[:, k]].astype(np.float64) for k in range(3))
-        area += float(np.abs((b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0]).sum())
-    if area <= 1e-12:
+    area = sum(uv_area(p.uvs, p.triangles) for p in prims)
+    if area <= 0.5e-12:
         return prims[0].index, f"has TEXCOORD_{uv_set} but its UV area is zero"
     return None
 

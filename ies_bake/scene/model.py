@@ -59,7 +59,9 @@ class Light:
 @dataclass
 class Scene:
     """Everything a bake needs, as plain arrays. ``asset`` is the parsed document (for writing the
-    baked glTF); ``warnings`` are human-readable notes, each starting with a JSON pointer."""
+    baked glTF); ``warnings`` are human-readable notes, each starting with a JSON pointer.
+    ``uv_set`` is the n of the ``TEXCOORD_n`` set the instances' ``uvs`` came from: the outputs
+    name it, whatever the bake's settings say."""
 
     path: str | None
     instances: list[Instance]
@@ -67,6 +69,7 @@ class Scene:
     profiles: list[IESProfile]
     asset: GltfAsset | None = None
     warnings: list[str] = field(default_factory=list)
+    uv_set: int = 1
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """World AABB (lo, hi), (3,) float64 metres, of all instance positions (zeros if none)."""
