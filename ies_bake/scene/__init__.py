@@ -1,7 +1,8 @@
 """The scene stage: glTF asset + IES profiles -> a :class:`Scene` of world-space numpy arrays and lights.
 
 Modules: :mod:`.gltf_read` (containers, JSON checks, URIs), :mod:`.accessors`, :mod:`.nodes`
-(hierarchy), :mod:`.meshes`, :mod:`.lights`, :mod:`.model` (the records), :mod:`.build` (the node walk),
+(hierarchy), :mod:`.meshes`, :mod:`.lights`, :mod:`.materials` (diffuse albedo and emission at surface
+samples) and :mod:`.textures` (Pillow decoding, samplers), :mod:`.model` (the records), :mod:`.build` (the node walk),
 :mod:`.uvgen` (xatlas), :mod:`.gltf_format` (constants shared with the writers), :mod:`.gltf_builder`
 and :mod:`.gltf_baked` (writing), :mod:`.shapes` (meshes for demos and tests).
 

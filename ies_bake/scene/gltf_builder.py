@@ -3,8 +3,9 @@
 Writing
 -------
 :class:`GltfBuilder` builds a small glTF from numpy arrays (meshes, nodes with TRS or matrix,
-``EXT_lights_ies`` profiles, ``KHR_lights_punctual`` lights) and writes ``.gltf`` (external ``.bin``
-or an embedded data URI) or ``.glb``. It is used by the tests, the demo and the benchmarks.
+``EXT_lights_ies`` profiles, ``KHR_lights_punctual`` lights, ``pbrMetallicRoughness`` materials with
+PNG textures, ``KHR_texture_transform`` and ``KHR_materials_emissive_strength``) and writes ``.gltf``
+(external ``.bin`` or an embedded data URI) or ``.glb``. It is used by the tests, the demo and the benchmarks.
 :func:`write_baked_gltf` writes a loaded asset back out next to its lightmaps. All files are written
 atomically (temporary file in the target folder, then ``os.replace``).
 
@@ -331,12 +332,13 @@ class GltfBuilder:
 
     def add_mesh(self, positions=None, normals=None, uv0=None, uv1=None, indices=None, *,
                  name: str | None = None, mode: int = 4, primitives: Sequence[Mapping] | None = None,
-                 weights: Sequence[float] | None = None) -> int:
-        """Append a mesh; returns its index. Either one primitive from the array arguments, or
-        ``primitives``: each a primitive dict from :meth:`add_primitive` (has "attributes") or a
-        dict of :meth:`add_primitive` keyword arguments."""
+                 weights: Sequence[float] | None = None, material: int | None = None) -> int:
+        """Append a mesh; returns its index. Either one primitive from the array arguments (with
+        ``material``, an index from :meth:`add_material`), or ``primitives``: each a primitive dict
+        from :meth:`add_primitive` (has "attributes") or a dict of :meth:`add_primitive` keyword
+        arguments."""
         if primitives is None:
-            prims = [self.add_primitive(positions, normals, uv0, uv1, indices, mode=mode)]
+            prims = [self.add_primitive(positions, normals, uv0, uv1, indices, mode=mode, material=material)]
         else:
             prims = [dict(p) if "attributes" in p else self.add_primitive(**p) for p in primitives]
         mesh: dict[str, Any] = {"primitives": prims}
@@ -347,6 +349,73 @@ class GltfBuilder:
         meshes = self.json.setdefault("meshes", [])
         meshes.append(mesh)
         return len(meshes) - 1
+
+    # -- materials --------------------------------------------------------------------------
+    def add_image(self, image, *, name: str | None = None) -> int:
+        """Append a PNG image stored in a bufferView; returns its index. ``image``: PNG bytes, or
+        an (h, w, 3 | 4) uint8 array (row 0 = top, glTF UV v = 0), encoded with Pillow."""
+        if isinstance(image, (bytes, bytearray, memoryview)):
+            data = bytes(image)
+        else:
+            import io
+
+            from PIL import Image
+
+            a = np.asarray(image)
+            if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] not in (3, 4):
+                raise ValueError(f"image must be (h, w, 3|4) uint8, got {a.shape} {a.dtype}")
+            buf = io.BytesIO()
+            Image.fromarray(a, "RGB" if a.shape[2] == 3 else "RGBA").save(buf, format="PNG")
+            data = buf.getvalue()
+        entry: dict[str, Any] = {"bufferView": self.add_buffer_view(data), "mimeType": "image/png"}
+        if name is not None:
+            entry["name"] = name
+        images = self.json.setdefault("images", [])
+        images.append(entry)
+        return len(images) - 1
+
+    def add_material(self, base_color=(1.0, 1.0, 1.0, 1.0), *, metallic: float = 0.0, roughness: float = 1.0,
+                     emissive=(0.0, 0.0, 0.0), emissive_strength: float | None = None, base_color_texture=None,
+                     texcoord: int = 0, texture_transform: Mapping | None = None, sampler: Mapping | None = None,
+                     name: str | None = None) -> int:
+        """Append a ``pbrMetallicRoughness`` material; returns its index.
+
+        base_color : linear RGBA ``baseColorFactor``; metallic, roughness : factors in [0, 1].
+        emissive : ``emissiveFactor`` (linear RGB); emissive_strength : written as
+            ``KHR_materials_emissive_strength`` when given (emitted radiance = factor x strength, nits).
+        base_color_texture : PNG bytes or an (h, w, 3 | 4) uint8 sRGB array (see :meth:`add_image`),
+            sampled at ``TEXCOORD_<texcoord>`` with ``texture_transform`` (a ``KHR_texture_transform``
+            object: offset, rotation, scale, texCoord) and ``sampler`` (a glTF sampler object:
+            wrapS, wrapT, magFilter, minFilter) when given.
+        """
+        pbr: dict[str, Any] = {"baseColorFactor": [float(c) for c in base_color],
+                               "metallicFactor": float(metallic), "roughnessFactor": float(roughness)}
+        if base_color_texture is not None:
+            tex: dict[str, Any] = {"source": self.add_image(base_color_texture)}
+            if sampler is not None:
+                samplers = self.json.setdefault("samplers", [])
+                samplers.append(dict(sampler))
+                tex["sampler"] = len(samplers) - 1
+            textures = self.json.setdefault("textures", [])
+            textures.append(tex)
+            info: dict[str, Any] = {"index": len(textures) - 1}
+            if texcoord:
+                info["texCoord"] = int(texcoord)
+            if texture_transform is not None:
+                info["extensions"] = {"KHR_texture_transform": dict(texture_transform)}
+                self.use_extension("KHR_texture_transform")
+            pbr["baseColorTexture"] = info
+        mat: dict[str, Any] = {"pbrMetallicRoughness": pbr}
+        if any(float(e) != 0.0 for e in emissive):
+            mat["emissiveFactor"] = [float(e) for e in emissive]
+        if emissive_strength is not None:
+            mat["extensions"] = {"KHR_materials_emissive_strength": {"emissiveStrength": float(emissive_strength)}}
+            self.use_extension("KHR_materials_emissive_strength")
+        if name is not None:
+            mat["name"] = name
+        materials = self.json.setdefault("materials", [])
+        materials.append(mat)
+        return len(materials) - 1
 
     # -- nodes, scenes, lights ------------------------------------------------------------
     def add_node(self, mesh: int | None = None, *, translation=None, rotation=None, scale=None, matrix=None,

@@ -1,13 +1,14 @@
 """glTF meshes -> world-space :class:`Instance` arrays (primitives, morph weights, normals, lightmap UVs)."""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import GltfError
 from .accessors import accessor_info, read_accessor
 from .gltf_read import GltfAsset, as_object, get_index, get_int, get_list, get_numbers
+from .materials import material_texcoord_sets
 from .model import Instance
 
 _MODE_NAMES = {0: "POINTS", 1: "LINES", 2: "LINE_LOOP", 3: "LINE_STRIP", 4: "TRIANGLES",
@@ -29,6 +30,8 @@ class Primitive:
     uvs: np.ndarray | None        # (n, 2) float32
     triangles: np.ndarray         # (m, 3) uint32
     targets: list                 # [(position delta (n, 3) or None, normal delta (n, 3) or None)]
+    material: int = -1            # glTF material index, -1 for none
+    texcoords: dict = field(default_factory=dict)   # {n: (n, 2) float32} sets the material samples
 
 
 def _finite(asset, acc: int, values: np.ndarray, what: str) -> None:
@@ -95,6 +98,13 @@ def decode_mesh(asset: GltfAsset, m: int, uv_set: int, warnings: list[str]) -> l
         normals = _attribute(asset, attrs, "NORMAL", aptr, "VEC3", n)[1] if "NORMAL" in attrs else None
         uv_key = f"TEXCOORD_{uv_set}"
         uvs = _attribute(asset, attrs, uv_key, aptr, "VEC2", n)[1] if uv_key in attrs else None
+        material = get_index(path, doc, prim, "material", ptr, "materials", default=-1)
+        texcoords = {}
+        for t in (material_texcoord_sets(asset, material) if material >= 0 else []):
+            if f"TEXCOORD_{t}" not in attrs:
+                raise GltfError(path, aptr, f"material {material} samples a texture with TEXCOORD_{t}, "
+                                            "which this primitive does not have")
+            texcoords[t] = _attribute(asset, attrs, f"TEXCOORD_{t}", aptr, "VEC2", n)[1]
         if "indices" in prim:
             ia = get_index(path, doc, prim, "indices", ptr, "accessors")
             info = accessor_info(asset, ia)
@@ -123,7 +133,7 @@ def decode_mesh(asset: GltfAsset, m: int, uv_set: int, warnings: list[str]) -> l
             dp = _attribute(asset, target, "POSITION", tptr, "VEC3", n)[1] if "POSITION" in target else None
             dn = _attribute(asset, target, "NORMAL", tptr, "VEC3", n)[1] if "NORMAL" in target else None
             targets.append((dp, dn))
-        out.append(Primitive(j, pos, normals, uvs, tri, targets))
+        out.append(Primitive(j, pos, normals, uvs, tri, targets, material, texcoords))
     return out
 
 
@@ -179,7 +189,8 @@ def mesh_with_uvs(asset: GltfAsset, m: int, prims: list[Primitive], uv_set: int,
         per_prim[p.index] = part
         out.append(Primitive(p.index, p.positions[vm], None if p.normals is None else p.normals[vm], part.uvs,
                          part.triangles, [(None if dp is None else dp[vm], None if dn is None else dn[vm])
-                                          for dp, dn in p.targets]))
+                                          for dp, dn in p.targets],
+                         p.material, {t: tc[vm] for t, tc in p.texcoords.items()}))
     asset.generated_uvs[m] = per_prim
     return out
 
@@ -227,7 +238,7 @@ def mesh_instance(asset: GltfAsset, node_index: int, world: np.ndarray, m: int, 
     n_targets = max((len(p.targets) for p in prims), default=0)
     weights = _weights(asset, node_index, m, n_targets) if n_targets else None
     normal_from_local = np.linalg.inv(a)  # row vectors: n_world = n_local @ inv(A) = (inv(A)^T n)^T
-    pos_parts, nrm_parts, uv_parts, tri_parts, need = [], [], [], [], []
+    pos_parts, nrm_parts, uv_parts, tri_parts, need, mat_parts = [], [], [], [], [], []
     offset = 0
     for p in prims:
         pos = p.positions.astype(np.float64)
@@ -249,6 +260,7 @@ def mesh_instance(asset: GltfAsset, node_index: int, world: np.ndarray, m: int, 
             need.append(length[:, 0] <= 0)
         uv_parts.append(p.uvs)
         tri_parts.append(p.triangles.astype(np.int64) + offset)
+        mat_parts.append(np.full(p.triangles.shape[0], p.material, np.int32))
         offset += pos.shape[0]
     positions = np.concatenate(pos_parts)
     normals = np.concatenate(nrm_parts)
@@ -264,8 +276,14 @@ def mesh_instance(asset: GltfAsset, node_index: int, world: np.ndarray, m: int, 
     pos32 = positions.astype(np.float32)
     if not np.all(np.isfinite(pos32)):
         raise GltfError(asset.path, f"/nodes/{node_index}", "world positions overflow float32")
+    material = np.concatenate(mat_parts)
+    sets = sorted({t for p in prims for t in p.texcoords})
+    # a set is zero on primitives whose material does not sample it (never read there)
+    texcoords = {t: np.concatenate([p.texcoords.get(t, np.zeros((p.positions.shape[0], 2), np.float32))
+                                    for p in prims]).astype(np.float32) for t in sets}
     return Instance(name=name, node=node_index, mesh=m, world_from_node=world.copy(), positions=pos32,
                     normals=normals.astype(np.float32), uvs=np.concatenate(uv_parts).astype(np.float32),
-                    triangles=tris.astype(np.uint32))
+                    triangles=tris.astype(np.uint32), material=material if (material >= 0).any() else None,
+                    texcoords=texcoords)
 
 

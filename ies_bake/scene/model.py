@@ -21,6 +21,10 @@ class Instance:
     normals : (n, 3) float32, unit, world
     uvs : (n, 2) float32, lightmap UV, glTF convention ((0, 0) = image top-left)
     triangles : (m, 3) uint32, counter-clockwise seen from the front (winding fixed for det < 0)
+    material : (m,) int32 per triangle, index into ``Scene.materials`` (-1: no material), or None
+        (no triangle has a material)
+    texcoords : {n: (n_vertices, 2) float32}, the ``TEXCOORD_n`` sets the materials' textures
+        sample (glTF UV, untransformed; zeros on primitives whose material does not use the set)
     """
 
     name: str
@@ -31,6 +35,8 @@ class Instance:
     normals: np.ndarray
     uvs: np.ndarray
     triangles: np.ndarray
+    material: np.ndarray | None = None
+    texcoords: dict[int, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass
@@ -59,7 +65,9 @@ class Light:
 @dataclass
 class Scene:
     """Everything a bake needs, as plain arrays. ``asset`` is the parsed document (for writing the
-    baked glTF); ``warnings`` are human-readable notes, each starting with a JSON pointer."""
+    baked glTF); ``warnings`` are human-readable notes, each starting with a JSON pointer;
+    ``materials`` the :class:`~ies_bake.scene.materials.Material` of every glTF material an
+    instance uses (``Instance.material`` indexes it)."""
 
     path: str | None
     instances: list[Instance]
@@ -67,6 +75,7 @@ class Scene:
     profiles: list[IESProfile]
     asset: GltfAsset | None = None
     warnings: list[str] = field(default_factory=list)
+    materials: list = field(default_factory=list)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """World AABB (lo, hi), (3,) float64 metres, of all instance positions (zeros if none)."""
