@@ -47,6 +47,10 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shadow-bias", type=float, default=None, metavar="M", help="shadow ray offset in metres (default: 1e-4 x scene size)")
     p.add_argument("--profile-resolution", type=int, default=d.profile_resolution, metavar="R",
                    help=f"octahedral grid size the IES profiles are resampled to (default {d.profile_resolution})")
+    p.add_argument("--default-albedo", type=float, default=d.default_albedo, metavar="A",
+                   help=f"grey albedo of primitives without a material (default {d.default_albedo:g})")
+    p.add_argument("--albedo", type=float, default=None, metavar="A",
+                   help="grey albedo for every surface, overriding the materials (default: the materials)")
     p.add_argument("--no-previews", action="store_true", help="do not write PNG previews")
     p.add_argument("--json", action="store_true", help="print report.json to stdout")
 
@@ -63,6 +67,7 @@ def _settings_from(args, *, default_density: float | None = None, **extra) -> Ba
         inside_rays=args.inside_rays, shadows=not args.no_shadows, shadow_bias=args.shadow_bias,
         device=args.device, tile_size=args.tile_size, threads=args.threads,
         profile_resolution=args.profile_resolution, half=args.half, previews=not args.no_previews,
+        default_albedo=args.default_albedo, albedo=args.albedo,
         **extra,
     )
 

@@ -52,6 +52,13 @@ class BakeSettings:
       profile_resolution : int
           Octahedral grid size R (R x R cells) each IES profile is resampled to for the kernels.
 
+    Materials (diffuse albedo of the surfaces light bounces off; see ies_bake.scene.materials):
+      default_albedo : float
+          Grey diffuse albedo in [0, 1] of primitives without a glTF material.
+      albedo : float or None
+          When given, this grey albedo in [0, 1] for every surface instead of the materials'
+          (emission is kept). None uses the materials.
+
     Output:
       half : bool
           Write EXR channels as half floats instead of float32.
@@ -80,6 +87,8 @@ class BakeSettings:
     tile_size: int = 262144
     threads: int | None = None
     profile_resolution: int = 256
+    default_albedo: float = 0.5
+    albedo: float | None = None
     half: bool = False
     previews: bool = True
     uv_set: int = 1
@@ -110,6 +119,12 @@ class BakeSettings:
             bad("threads", f"must be in 1..256, got {self.threads}")
         if not (8 <= self.profile_resolution <= 2048):
             bad("profile_resolution", f"must be in 8..2048, got {self.profile_resolution}")
+        for name in ("default_albedo", "albedo"):
+            v = getattr(self, name)
+            if v is None and name == "albedo":
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v <= 1.0):  # NaN fails too
+                bad(name, f"must be a number in [0, 1], got {v!r}")
         if self.uv_set not in (0, 1):
             bad("uv_set", f"must be 0 or 1, got {self.uv_set}")
 
