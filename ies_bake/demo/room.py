@@ -12,6 +12,11 @@ pendant, three boxes. Every surface is one instance with its own lightmap (TEXCO
     sconce           sconce_90_270.ies            LM-63-1995 90-270, on the west wall
     flood            flood_type_b.ies             Type B, aimed up the north wall from the floor
     downlight_door   downlight_quadrant.ies       Type C, quadrant symmetric
+
+Materials (matte: metallic 0, roughness 1; linear ``baseColorFactor``, mean albedo in brackets):
+floor warm grey-brown (0.3), walls light grey (0.7), ceiling white-ish (0.8), table and boxes
+mid grey (0.5). They do not change the direct bake; the baked glTF keeps them, so a viewer shows
+them, and bounced light uses them.
 """
 from __future__ import annotations
 
@@ -61,6 +66,21 @@ def _quat_from_matrix(m: np.ndarray) -> tuple[float, float, float, float]:
 
 
 DOWN = (0.0, -1.0, 0.0)
+
+#: material name -> linear base colour (RGB); the mean is the albedo the demo documents
+MATERIALS = {
+    "floor": (0.36, 0.30, 0.24),
+    "wall": (0.70, 0.70, 0.70),
+    "ceiling": (0.80, 0.80, 0.80),
+    "furniture": (0.50, 0.50, 0.50),
+}
+
+
+def material_of(mesh_name: str) -> str:
+    """The :data:`MATERIALS` key of a demo mesh."""
+    if mesh_name in ("floor", "ceiling"):
+        return mesh_name
+    return "wall" if mesh_name.startswith("wall_") else "furniture"
 
 #: name -> (profile file, position (m), aim, light +Y direction, multiplier)
 LUMINAIRES = {
@@ -115,8 +135,11 @@ def build_demo_scene(path, *, profiles_dir=None) -> Path:
     folder = Path(profiles_dir) if profiles_dir is not None else profile_dir()
     b = GltfBuilder(generator="ies_bake demo")
     roots = []
+    material_index = {name: b.add_material((*rgb, 1.0), metallic=0.0, roughness=1.0, name=name)
+                      for name, rgb in MATERIALS.items()}
     for m in room_meshes():
-        mi = b.add_mesh(m.positions, m.normals, uv0=m.uv0, uv1=m.uv1, indices=m.indices, name=m.name)
+        mi = b.add_mesh(m.positions, m.normals, uv0=m.uv0, uv1=m.uv1, indices=m.indices, name=m.name,
+                        material=material_index[material_of(m.name)])
         roots.append(b.add_node(mi, name=m.name))
     light_index: dict[str, int] = {}
     for name, (fname, pos, aim, h0, mult) in LUMINAIRES.items():
