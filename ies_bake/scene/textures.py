@@ -234,20 +234,20 @@ def sample(ref: TextureRef, texcoords: np.ndarray) -> np.ndarray:
     float64 linear RGBA, with the reference's transform, wrap modes and filter (module docstring)."""
     uv = texcoords @ ref.uv_from_texcoord[:, :2].T + ref.uv_from_texcoord[:, 2]
     h, w = ref.image.shape[:2]
+    flat = ref.image.reshape(h * w, 4)          # one flat take per corner is faster than 2-D indexing
     x = uv[:, 0] * w
     y = uv[:, 1] * h
     if ref.nearest:
         c = wrap_index(np.floor(x).astype(np.int64), w, ref.wrap_s)
         r = wrap_index(np.floor(y).astype(np.int64), h, ref.wrap_t)
-        return ref.image[r, c].astype(np.float64)
+        return np.take(flat, r * w + c, axis=0).astype(np.float64)
     x -= 0.5
     y -= 0.5
     x0, y0 = np.floor(x), np.floor(y)
     fx, fy = (x - x0)[:, None], (y - y0)[:, None]
     c0, r0 = x0.astype(np.int64), y0.astype(np.int64)
     c = (wrap_index(c0, w, ref.wrap_s), wrap_index(c0 + 1, w, ref.wrap_s))
-    r = (wrap_index(r0, h, ref.wrap_t), wrap_index(r0 + 1, h, ref.wrap_t))
-    img = ref.image
-    top = img[r[0], c[0]] * (1.0 - fx) + img[r[0], c[1]] * fx
-    bottom = img[r[1], c[0]] * (1.0 - fx) + img[r[1], c[1]] * fx
+    r = (wrap_index(r0, h, ref.wrap_t) * w, wrap_index(r0 + 1, h, ref.wrap_t) * w)
+    top = np.take(flat, r[0] + c[0], axis=0) * (1.0 - fx) + np.take(flat, r[0] + c[1], axis=0) * fx
+    bottom = np.take(flat, r[1] + c[0], axis=0) * (1.0 - fx) + np.take(flat, r[1] + c[1], axis=0) * fx
     return top * (1.0 - fy) + bottom * fy
