@@ -11,10 +11,11 @@ The folders name the stages of the one-way data flow::
 Public API (imported lazily so that ``ies-bake ies info`` never loads OpenCL or Embree):
 
     read_ies, write_ies, make_profile, IESProfile  -- LM-63 profiles (photometry/)
+    read_profile, write_ldt                        -- IES or EULUMDAT by content; .ldt writing
     load_scene, Scene, GltfBuilder                 -- glTF/GLB + EXT_lights_ies (scene/)
     bake, BakeSettings, BakeResult, write_outputs  -- the bake and its outputs
     write_exr, read_exr                            -- OpenEXR lightmaps (outputs/exr.py)
-    IESParseError, GltfError, BakeError            -- bad input, with file and place (errors.py)
+    ProfileError (IESParseError, LDTParseError), GltfError, BakeError -- bad input, with file and place
 """
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ import importlib
 
 __version__ = "0.1.0"
 
-from .errors import BakeError, GltfError, IESParseError, IesBakeError
+from .errors import BakeError, GltfError, IESParseError, IesBakeError, LDTParseError, ProfileError
 from .settings import BakeSettings
 
 # Imported eagerly (numpy only at import time) because the function shares its name with the
@@ -31,6 +32,8 @@ from .bake import BakeResult, bake
 
 _LAZY = {
     "read_ies": "photometry",
+    "read_profile": "photometry",
+    "write_ldt": "photometry",
     "write_ies": "photometry",
     "make_profile": "photometry",
     "isotropic_profile": "photometry",
@@ -44,7 +47,7 @@ _LAZY = {
 }
 
 __all__ = sorted(
-    ["BakeError", "GltfError", "IESParseError", "IesBakeError", "BakeSettings", "BakeResult", "bake",
+    ["BakeError", "GltfError", "IESParseError", "IesBakeError", "LDTParseError", "ProfileError", "BakeSettings", "BakeResult", "bake",
      "__version__", *_LAZY]
 )
 

@@ -36,8 +36,8 @@ class IesBakeError(Exception):
         return (self.__class__, (self.path, self.where, self.reason))
 
 
-class IESParseError(IesBakeError):
-    """A malformed or unsupported IES LM-63 file. ``line`` is 1-based, or None."""
+class ProfileError(IesBakeError):
+    """A malformed or unsupported photometric file (IES LM-63 or EULUMDAT). ``line`` is 1-based, or None."""
 
     def __init__(self, path, line: int | None, reason: str):
         self.line = line
@@ -45,6 +45,14 @@ class IESParseError(IesBakeError):
 
     def __reduce__(self):
         return (self.__class__, (self.path, self.line, self.reason))
+
+
+class IESParseError(ProfileError):
+    """A malformed or unsupported IES LM-63 file (or an in-memory profile that cannot be one)."""
+
+
+class LDTParseError(ProfileError):
+    """A malformed or unsupported EULUMDAT (.ldt) file."""
 
 
 class GltfError(IesBakeError):

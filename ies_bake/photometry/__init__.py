@@ -10,6 +10,11 @@ candela before any factor) and evaluates them on demand:
 * :meth:`IESProfile.total_flux` -- lumens, the exact integral of that same interpolant.
 * :meth:`IESProfile.to_grid` -- the kernel-ready octahedral :class:`ProfileGrid`.
 
+EULUMDAT (.ldt) files read into the same record (Type C, C planes = H, gamma = V) and write back
+(:mod:`.eulumdat`); :func:`read_profile` picks the format from the content, not the name.
+:mod:`.sanity` words the warnings for physically impossible tables (varying poles, negative
+candela, stated lumens off the integral).
+
 Modules: :mod:`.profile` (the record, :func:`make_profile`), :mod:`.lm63_read` (parse),
 :mod:`.lm63_write` (:func:`format_ies`, :func:`write_ies`), :mod:`.frames` (the photometric
 convention), :mod:`.unfold` (symmetry, interpolant, flux), :mod:`.grid` (octahedral resampling),
@@ -18,17 +23,43 @@ convention), :mod:`.unfold` (symmetry, interpolant, flux), :mod:`.grid` (octahed
 Versions read: LM-63-1986 (no version line), -1991 (``IESNA91``), -1995, -2002 and -2019, plus the
 non-standard first lines real files carry (``IESNA95``, free-text label lines). Written: -1995, -2002
 and -2019. Every malformed input raises :class:`~ies_bake.errors.IESParseError` with the file, the
-1-based line and the reason.
+1-based line and the reason (EULUMDAT: :class:`~ies_bake.errors.LDTParseError`; both are
+:class:`~ies_bake.errors.ProfileError`).
 """
 from __future__ import annotations
 
+import os
+
+from ..errors import ProfileError
 from .constants import FILE_GENERATION_TYPES, VERSIONS
+from .eulumdat import format_ldt, looks_like_ldt, read_ldt, write_ldt
 from .frames import light_from_photometric, photometric_from_light
 from .grid import ProfileGrid, direction_from_octahedral, octahedral_from_direction
 from .lm63_read import read_ies
 from .lm63_write import format_ies, write_ies
 from .profile import IESProfile, TiltData, isotropic_profile, make_profile
+from .sanity import profile_warnings
 
 __all__ = ["VERSIONS", "FILE_GENERATION_TYPES", "TiltData", "IESProfile", "ProfileGrid", "read_ies", "write_ies",
-           "format_ies", "make_profile", "isotropic_profile", "photometric_from_light", "light_from_photometric",
+           "format_ies", "make_profile", "read_profile", "read_ldt", "write_ldt", "format_ldt", "profile_warnings", "isotropic_profile", "photometric_from_light", "light_from_photometric",
            "octahedral_from_direction", "direction_from_octahedral"]
+
+
+def read_profile(source, *, name: str | None = None) -> IESProfile:
+    """Read an IES LM-63 or a EULUMDAT file, told apart by the content (never the file name).
+
+    source : path (str or os.PathLike) or the file's bytes; name : as for :func:`read_ies`.
+    Returns an :class:`IESProfile` (``source_format`` says which); raises ProfileError
+    (IESParseError or LDTParseError) with the file, line and reason.
+    """
+    if isinstance(source, (bytes, bytearray, memoryview)):
+        data, label = bytes(source), name
+    else:
+        path = os.fspath(source)
+        label = name or path
+        try:
+            with open(path, "rb") as f:
+                data = f.read()
+        except OSError as e:
+            raise ProfileError(label, None, f"cannot read file: {e.strerror or e}") from None
+    return (read_ldt if looks_like_ldt(data) else read_ies)(data, name=label)

@@ -35,3 +35,15 @@ ANGLE_TOL = 1e-3
 MAX_CANDELA = 1e15
 
 
+
+# Profile sanity checks (photometry/sanity.py).
+# A pole (Type C nadir V0 / zenith V180, Type A Y+-90, Type B H+-90) is one direction, so its value
+# cannot depend on the other angle. Files still vary there (and the bilinear interpolant then draws
+# a star around the pole); it is flagged when the spread exceeds POLE_RELATIVE_SPREAD of the pole's
+# largest value *and* POLE_PEAK_FRACTION of the profile's peak, so rounding of near-zero poles
+# (0.1 cd steps in a 1000 cd file) stays quiet.
+POLE_RELATIVE_SPREAD = 0.01
+POLE_PEAK_FRACTION = 1e-3
+# Stated lumens (EULUMDAT: lamp flux x LORL; IES: lamps x lumens per lamp) versus the integral of
+# the table: more than this relative difference is flagged (the 5 %).
+FLUX_TOLERANCE = 0.05

@@ -9,6 +9,7 @@ import numpy as np
 from ..errors import IESParseError
 from .constants import ANGLE_TOL, FILE_GENERATION_TYPES, MAX_CANDELA, TYPE_FROM_CODE, VERSION_LINES, VERSIONS
 from .profile import IESProfile, TiltData
+from .sanity import negative_candela_warning
 from .unfold import horizontal_symmetry, vertical_warnings
 
 _STANDARD_TAGS = {line: version for version, line in VERSION_LINES.items()}
@@ -283,8 +284,10 @@ def _parse(data: bytes, path) -> IESProfile:
         raise tokens.error(start_h, str(e)) from None
     cd, start_c = tokens.floats(nv * nh, "candela values")
     if (cd < 0).any():
+        # Impossible but found in real files (noise after dark subtraction): clamped, and said.
         k = int(np.argmax(cd < 0))
-        raise tokens.error(start_c + k, f"negative candela value {cd[k]:g}")
+        warnings.append(negative_candela_warning(int((cd < 0).sum()), float(cd.min()), tokens.line(start_c + k)))
+        cd = np.maximum(cd, 0.0)
     cd = cd + 0.0  # -0.0 -> 0.0
     if tokens.remaining():
         warnings.append(f"line {tokens.line()}: {tokens.remaining()} values after the candela table ignored")

@@ -58,6 +58,7 @@ class IESProfile:
     horizontal_angles : (nh,) float64, degrees, strictly increasing, as in the file
     candela : (nh, nv) float64, candela before any factor; row = horizontal angle
     path : str or None; warnings : list of str (tolerated oddities, in file order)
+    eulumdat : EulumdatHeader or None -- the .ldt header of a profile read from EULUMDAT
 
     Evaluation (why bilinear): every symmetry is unfolded to an explicit table over the whole
     sphere (Type C: H over one full period, so 0/360 and every mirror seam are ordinary interior
@@ -91,6 +92,14 @@ class IESProfile:
     candela: np.ndarray
     path: str | None = None
     warnings: list = field(default_factory=list)
+    #: The EULUMDAT header (:class:`~.eulumdat.EulumdatHeader`) of a profile read from a .ldt file
+    #: (lamp sets, LORL, DFF, dimensions in mm, ...); None for IES and in-memory profiles.
+    eulumdat: object | None = None
+
+    @property
+    def source_format(self) -> str:
+        """"EULUMDAT" for a profile read from a .ldt file, else "IES"."""
+        return "IES" if self.eulumdat is None else "EULUMDAT"
 
     # -- derived --------------------------------------------------------------------------------
     @property
@@ -181,13 +190,15 @@ class IESProfile:
 
 
 def make_profile(vertical_angles, horizontal_angles, candela, *, photometric_type: str = "C",
-                 candela_multiplier: float = 1.0, keywords=None, name: str | None = None) -> IESProfile:
+                 candela_multiplier: float = 1.0, keywords=None, name: str | None = None,
+                 lumens_per_lamp: float = -1.0) -> IESProfile:
     """Build a validated in-memory LM-63-2002 profile.
 
     vertical_angles : (nv,) degrees; horizontal_angles : (nh,) degrees (strictly increasing, with
     the same range rules as files); candela : (nh, nv) candela (or (nv,) when nh == 1).
-    keywords : list of (name, value) or dict. Absolute photometry (lumens -1), 1 lamp, metres,
-    ballast factors 1, TILT=NONE. Raises IESParseError(name, None, reason) for invalid input.
+    keywords : list of (name, value) or dict. lumens_per_lamp : lm of the one lamp, or -1
+    (default) for absolute photometry. 1 lamp, metres, ballast factors 1, TILT=NONE.
+    Raises IESParseError(name, None, reason) for invalid input.
     """
     v = np.array(vertical_angles, dtype=np.float64, ndmin=1)
     h = np.array(horizontal_angles, dtype=np.float64, ndmin=1)
@@ -199,7 +210,7 @@ def make_profile(vertical_angles, horizontal_angles, candela, *, photometric_typ
     p = IESProfile(
         version="LM-63-2002", version_line=VERSION_LINES["LM-63-2002"],
         keywords=[(str(k), str(val)) for k, val in (keywords or [])], labels=[], tilt="NONE",
-        tilt_data=None, n_lamps=1, lumens_per_lamp=-1.0, candela_multiplier=float(candela_multiplier),
+        tilt_data=None, n_lamps=1, lumens_per_lamp=float(lumens_per_lamp), candela_multiplier=float(candela_multiplier),
         photometric_type=photometric_type, units_type=2, width=0.0, length=0.0, height=0.0,
         ballast_factor=1.0, ballast_lamp_factor=1.0, input_watts=0.0, vertical_angles=v,
         horizontal_angles=h, candela=c + 0.0, path=name, warnings=[])

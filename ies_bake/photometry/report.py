@@ -1,4 +1,4 @@
-"""Photometric summary of one IES profile: a JSON-ready dict, its text form, a polar diagram.
+"""Photometric summary of one profile (IES or EULUMDAT): a JSON-ready dict, its text form, a polar diagram.
 
 Used by ``ies-bake ies info FILE [--json] [--plot OUT.png]`` through exactly
 :func:`describe`, :func:`format_text` and :func:`plot_polar`.
@@ -23,6 +23,7 @@ from .. import atomic
 from .constants import FILE_GENERATION_TYPES
 from .frames import light_from_photometric
 from .profile import IESProfile
+from .sanity import profile_warnings, stated_flux
 
 __all__ = ["describe", "format_text", "plot_polar", "polar_figure", "plane_curves", "beam_angles"]
 
@@ -101,7 +102,11 @@ def describe(profile: IESProfile) -> dict:
     """Summary of a profile as plain JSON-ready values (str, float, int, bool, list, dict, None).
 
     Angles in degrees, intensities in candela (scale applied), flux in lumens. ``peak_direction``
-    gives the file angles of the largest table entry and its light-frame unit vector.
+    gives the file angles of the largest table entry and its light-frame unit vector. ``format``
+    is "IES" or "EULUMDAT" (then ``eulumdat`` holds its header: Ityp, Isym, LORL and DFF in %,
+    lamp sets); ``stated_flux_lm`` is what the file states (:func:`~.sanity.stated_flux`, None if
+    nothing); ``warnings`` are the parse warnings followed by the sanity warnings
+    (:func:`~.sanity.profile_warnings`), which ``sanity_warnings`` repeats on their own.
     """
     p = profile
     v, h = np.asarray(p.vertical_angles), np.asarray(p.horizontal_angles)
@@ -114,8 +119,20 @@ def describe(profile: IESProfile) -> dict:
         tilt_data = {"geometry": int(p.tilt_data.geometry),
                      "angles": [float(a) for a in p.tilt_data.angles],
                      "factors": [float(f) for f in p.tilt_data.factors]}
+    stated, stated_what = stated_flux(p)
+    sanity = profile_warnings(p)
+    ldt = p.eulumdat
+    eulumdat = None
+    if ldt is not None:
+        eulumdat = {"ityp": ldt.ityp, "isym": ldt.isym, "n_c_planes": ldt.n_c, "lorl_percent": ldt.lorl,
+                    "dff_percent": ldt.dff, "lamp_flux_lm": ldt.lamp_flux, "conversion_factor": ldt.conversion_factor,
+                    "tilt_deg": ldt.tilt_deg, "direct_ratios": list(ldt.direct_ratios),
+                    "lamp_sets": [{"count": s_.count, "type": s_.lamp_type, "flux_lm": s_.flux, "colour": s_.colour,
+                                   "cri": s_.cri, "watts": s_.watts} for s_ in ldt.lamp_sets]}
     return {
         "path": p.path,
+        "format": p.source_format,
+        "eulumdat": eulumdat,
         "version": p.version,
         "version_line": p.version_line,
         "photometric_type": p.photometric_type,
@@ -137,6 +154,8 @@ def describe(profile: IESProfile) -> dict:
         "peak_direction": {"vertical_deg": float(v[k]), "horizontal_deg": float(h[j]),
                            "light_frame": [float(x) + 0.0 for x in np.round(peak_dir, 12)]},
         "total_flux_lm": float(p.total_flux()),
+        "stated_flux_lm": None if stated is None else float(stated),
+        "stated_flux_source": stated_what,
         "beam_angle_deg": _mean(angles["beam"].values()),
         "field_angle_deg": _mean(angles["field"].values()),
         "beam_angle_planes_deg": angles["beam"],
@@ -148,7 +167,8 @@ def describe(profile: IESProfile) -> dict:
         "input_watts": float(p.input_watts),
         "labels": list(p.labels),
         "keywords": [[k_, v_] for k_, v_ in p.keywords],
-        "warnings": list(p.warnings),
+        "warnings": list(p.warnings) + sanity,
+        "sanity_warnings": sanity,
     }
 
 
@@ -170,10 +190,19 @@ def format_text(desc: dict) -> str:
                    "not applied)")
     pk = d["peak_direction"]
     xyz = ", ".join(f"{c:+.3f}" for c in pk["light_frame"])
+    e = d.get("eulumdat")
+    if e is not None:
+        version = (f"Format:      EULUMDAT (Ityp {e['ityp']}, Isym {e['isym']}, {e['n_c_planes']} C planes), "
+                   f"LORL {e['lorl_percent']:g} %, DFF {e['dff_percent']:g} %, lamp flux {e['lamp_flux_lm']:g} lm")
+    else:
+        version = f"Version:     {d['version']}" + (f" (first line {d['version_line']!r})" if d["version_line"] else
+                                                     " (no version line)")
+    flux = f"Flux:        {d['total_flux_lm']:.1f} lm"
+    if d.get("stated_flux_lm") is not None:
+        flux += f" (file states {d['stated_flux_lm']:.1f} lm: {d['stated_flux_source']})"
     lines = [
         f"File:        {d['path'] or '(in memory)'}",
-        f"Version:     {d['version']}" + (f" (first line {d['version_line']!r})" if d["version_line"] else
-                                          " (no version line)"),
+        version,
         f"Type:        {d['photometric_type']}, symmetry {d['symmetry']}",
         f"Angles:      {d['n_vertical']} vertical ({d['vertical_range'][0]:g}..{d['vertical_range'][1]:g} deg)"
         f" x {d['n_horizontal']} horizontal ({d['horizontal_range'][0]:g}..{d['horizontal_range'][1]:g} deg)",
@@ -181,7 +210,7 @@ def format_text(desc: dict) -> str:
         f"Factors:     {factors} -> scale {d['scale']:g}",
         f"Peak:        {d['peak_cd']:.1f} cd at V {pk['vertical_deg']:g}, H {pk['horizontal_deg']:g} "
         f"(light frame {xyz})",
-        f"Flux:        {d['total_flux_lm']:.1f} lm",
+        flux,
         f"Beam (50%):  {_angle(d['beam_angle_deg'])}   Field (10%): {_angle(d['field_angle_deg'])}"
         "   (mean of the two planes through the axis)",
         f"TILT:        {d['tilt']}" + (f" (geometry {d['tilt_data']['geometry']}, "

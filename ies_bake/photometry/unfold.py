@@ -236,3 +236,28 @@ def unfolded_table(p: IESProfile) -> _Table:
     return _Table(p.photometric_type, v, h, c, False)
 
 
+
+
+def downward_flux(p: IESProfile) -> float:
+    """Lumens of a Type C profile below its horizontal plane (V in [0, 90], light-frame z < 0).
+
+    The exact integral of the same interpolant as :meth:`IESProfile.total_flux` over the lower
+    hemisphere: the table is cut at V = 90 (a knot inserted there by linear interpolation, which
+    is the interpolant itself) and integrated in closed form. Used for EULUMDAT's DFF.
+    """
+    if p.photometric_type != "C":
+        raise ValueError("downward_flux is defined for Type C profiles")
+    t = unfolded_table(p)
+    v, c = t.vert, t.values
+    if v[0] >= 90.0:
+        return 0.0
+    if v[-1] <= 90.0:
+        return t.flux()
+    k = int(np.searchsorted(v, 90.0, side="left"))  # first knot >= 90
+    if v[k] == 90.0:
+        vc, cc = v[:k + 1], c[:, :k + 1]
+    else:
+        f = (90.0 - v[k - 1]) / (v[k] - v[k - 1])
+        mid = c[:, k - 1] + f * (c[:, k] - c[:, k - 1])
+        vc, cc = np.append(v[:k], 90.0), np.hstack([c[:, :k], mid[:, None]])
+    return _Table("C", vc, t.horiz, cc, True).flux()

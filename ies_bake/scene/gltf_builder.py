@@ -44,7 +44,6 @@ import json
 import os
 from pathlib import Path
 import struct
-import tempfile
 from typing import Any, Mapping, Sequence
 import urllib.parse
 
@@ -403,8 +402,9 @@ class GltfBuilder:
                         filename: str | None = None) -> int:
         """Append an ``EXT_lights_ies`` light profile; returns its light index.
 
-        profile_or_bytes : an :class:`~ies_bake.ies.IESProfile` (written with ``write_ies``), or the
-            bytes/str of an LM-63 file.
+        profile_or_bytes : an :class:`~ies_bake.photometry.IESProfile` (written as LM-63-2002, also
+            when it was read from a .ldt file), or the bytes/str of an LM-63 or EULUMDAT file
+            (EULUMDAT is converted: EXT_lights_ies carries IES only).
         embed : "bufferView" (with mimeType), "data_uri" (base64) or "file" (``filename``, default
             ``light<i>.ies``, written beside the glTF by :meth:`write`).
         """
@@ -490,15 +490,18 @@ class GltfBuilder:
 
 
 def _ies_bytes(profile_or_bytes) -> bytes:
-    if isinstance(profile_or_bytes, (bytes, bytearray, memoryview)):
-        return bytes(profile_or_bytes)
-    if isinstance(profile_or_bytes, str):
-        return profile_or_bytes.encode("utf-8")
-    from ..photometry.lm63_write import write_ies  # only the writer needs the IES module
+    """LM-63 bytes to embed. EXT_lights_ies carries IES only, so EULUMDAT content (bytes or str,
+    told apart by content) and profiles read from .ldt files are converted (LM-63-2002)."""
+    from ..photometry.eulumdat import looks_like_ldt, read_ldt
+    from ..photometry.lm63_write import format_ies  # only the writer needs the IES module
 
-    with tempfile.TemporaryDirectory() as d:
-        p = Path(d) / "profile.ies"
-        write_ies(profile_or_bytes, p)
-        return p.read_bytes()
+    if isinstance(profile_or_bytes, str):
+        profile_or_bytes = profile_or_bytes.encode("utf-8")
+    if isinstance(profile_or_bytes, (bytes, bytearray, memoryview)):
+        data = bytes(profile_or_bytes)
+        if not looks_like_ldt(data):
+            return data
+        profile_or_bytes = read_ldt(data, name="EULUMDAT profile")
+    return format_ies(profile_or_bytes).encode("utf-8")
 
 
