@@ -2,7 +2,8 @@
 
     ies-bake bake SCENE -o OUT [options]     bake lightmaps for a .gltf/.glb scene
     ies-bake demo [-o OUT]                   build the built-in furnished room and bake it
-    ies-bake ies info FILE [--json] [--plot OUT.png]
+    ies-bake ies info FILE [--json] [--plot OUT.png]   (IES or EULUMDAT, told apart by content)
+    ies-bake ies convert IN OUT              .ldt -> .ies or .ies -> .ldt (format from OUT's suffix)
     ies-bake devices                         list OpenCL devices
 
 Exit status: 0 success, 2 bad input or options (one line on stderr, no traceback), 1 internal error
@@ -91,10 +92,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("ies", help="IES profile tools")
     isub = p.add_subparsers(dest="ies_command", required=True, metavar="SUBCOMMAND")
-    q = isub.add_parser("info", help="describe an IES LM-63 file")
+    q = isub.add_parser("info", help="describe an IES LM-63 or EULUMDAT (.ldt) file")
     q.add_argument("file")
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.add_argument("--plot", metavar="OUT.png", help="write the polar candela diagram (C0-C180, C90-C270)")
+    q = isub.add_parser("convert", help="convert between IES LM-63 (.ies) and EULUMDAT (.ldt)")
+    q.add_argument("input", help="an IES or EULUMDAT file (format read from the content)")
+    q.add_argument("output", help="OUT.ies (LM-63-2002) or OUT.ldt (EULUMDAT)")
 
     sub.add_parser("devices", help="list OpenCL devices")
     return parser
@@ -145,11 +149,31 @@ def _cmd_demo(args) -> int:
     return 0
 
 
+def _cmd_ies(args) -> int:
+    return _cmd_ies_convert(args) if args.ies_command == "convert" else _cmd_ies_info(args)
+
+
+def _cmd_ies_convert(args) -> int:
+    from .errors import BakeError
+    from .photometry import read_profile, write_ies, write_ldt
+
+    writers = {".ies": write_ies, ".ldt": write_ldt}
+    suffix = Path(args.output).suffix.lower()
+    if suffix not in writers:
+        raise BakeError(args.output, None, f"unknown output format {suffix or '(no suffix)'!r}: expected .ies or .ldt")
+    profile = read_profile(args.input)
+    writers[suffix](profile, args.output)
+    for w in profile.warnings:
+        print(f"  warning: {w}", file=sys.stderr)
+    print(f"{args.input} -> {args.output}: {profile.total_flux():.1f} lm")
+    return 0
+
+
 def _cmd_ies_info(args) -> int:
-    from .photometry import read_ies
+    from .photometry import read_profile
     from .photometry.report import describe, format_text, plot_polar
 
-    profile = read_ies(args.file)
+    profile = read_profile(args.file)
     desc = describe(profile)
     if args.plot:
         plot_polar(profile, args.plot)
@@ -176,7 +200,7 @@ def _cmd_devices(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    handlers = {"bake": _cmd_bake, "demo": _cmd_demo, "ies": _cmd_ies_info, "devices": _cmd_devices}
+    handlers = {"bake": _cmd_bake, "demo": _cmd_demo, "ies": _cmd_ies, "devices": _cmd_devices}
     try:
         return handlers[args.command](args)
     except IesBakeError as exc:
