@@ -114,8 +114,8 @@ def _print_bake_summary(report: dict, out: Path) -> None:
     culled = report["pairs_culled"] / report["pairs"] * 100 if report["pairs"] else 0.0
     print(f"  {report['pairs']:,} texel-light pairs, {culled:.1f}% culled before tracing, "
           f"{report['rays']:,} shadow rays; {s.get('total', 0):.2f} s")
-    for w in report.get("warnings", []):
-        print(f"  warning: {w}")
+    for w in report.get("warnings", []):  # on stderr, once each: stdout stays the summary
+        print(f"  warning: {w}", file=sys.stderr)
     outs = report.get("outputs", {})
     if outs.get("gltf"):
         print(f"  baked scene: {outs['gltf']}")

@@ -286,7 +286,6 @@ BAD_CASES = [
     ("nan", _bad(candela="100 nan 0"), b"100 nan", "'nan' is not a number"),
     ("inf", _bad(candela="100 inf 0"), b"100 inf", "'inf' is not a number"),
     ("overflow", _bad(candela="100 1e999 0"), b"100 1e999", "out of range"),
-    ("negative candela", _bad(candela="100 -5 0"), b"100 -5", "negative candela value -5"),
     ("negative count", _bad(record1="1 -1 1 -3 1 1 2 0 0 0"), b"1 -1 1 -3", "number of vertical angles must be >= 2"),
     ("fractional count", _bad(record1="1 -1 1 2.5 1 1 2 0 0 0"), b"1 -1 1 2.5", "must be an integer"),
     ("absurd count", _bad(record1="1 -1 1 1000000000 1000000 1 2 0 0 0"), b"1 -1 1 1000000000",

@@ -6,6 +6,7 @@ import time
 import numpy as np
 
 from .. import __version__
+from ..photometry.sanity import profile_warnings
 
 
 def lux_stats(img: np.ndarray, cov: np.ndarray) -> dict:
@@ -54,6 +55,11 @@ def bake_report(scene, settings, pack, results, totals, eps, backend, kernel_tim
         "settings": settings.to_dict(),
         "warnings": list(getattr(scene, "warnings", [])),
     }
+    # Physically impossible profiles (varying poles, stated lumens off the integral): once per
+    # distinct profile, however many lights share it. Parse warnings came in scene.warnings.
+    for k, prof in enumerate(getattr(scene, "profiles", [])):
+        label = prof.path or f"profile {k}"
+        report["warnings"].extend(f"IES profile {label!r}: {w}" for w in profile_warnings(prof))
     overlaps = [r.name for r in results if r.stats["overlap_samples"]]
     if overlaps:
         report["warnings"].append("overlapping lightmap UVs in: " + ", ".join(overlaps))
