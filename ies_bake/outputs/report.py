@@ -6,6 +6,7 @@ import time
 import numpy as np
 
 from .. import __version__
+from ..photometry.sanity import profile_warnings
 
 
 def lux_stats(img: np.ndarray, cov: np.ndarray) -> dict:
@@ -58,6 +59,11 @@ def bake_report(scene, settings, pack, results, totals, eps, backend, kernel_tim
     if settings.uv_set != scene.uv_set:
         report["warnings"].append(f"settings.uv_set={settings.uv_set} does not apply: the scene was loaded with "
                                   f"TEXCOORD_{scene.uv_set}, which is what was baked and what the outputs name")
+    # Physically impossible profiles (varying poles, stated lumens off the integral): once per
+    # distinct profile, however many lights share it. Parse warnings came in scene.warnings.
+    for k, prof in enumerate(getattr(scene, "profiles", [])):
+        label = prof.path or f"profile {k}"
+        report["warnings"].extend(f"IES profile {label!r}: {w}" for w in profile_warnings(prof))
     overlaps = [r.name for r in results if r.stats["overlap_samples"]]
     if overlaps:
         report["warnings"].append("overlapping lightmap UVs in: " + ", ".join(overlaps))
