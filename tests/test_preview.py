@@ -8,9 +8,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from matplotlib.image import imread
+from PIL import Image
 
-from ies_bake.outputs.preview import tonemap, write_previews
+from ies_bake.outputs.colormap import INFERNO
+from ies_bake.outputs.preview import colour_index, lux_scale, srgb8, tonemap, write_previews
+
+
+def imread(path):
+    """float RGB in [0, 1] (as matplotlib's imread gave for 8-bit PNGs)."""
+    with Image.open(path) as im:
+        return np.asarray(im.convert("RGB"), np.float64) / 255.0
 
 
 def _ramp(H=24, W=32, scale=100.0):
@@ -34,10 +41,10 @@ def test_files_exist_and_are_valid_pngs_of_expected_size(tmp_path):
     assert not [p for p in (tmp_path / "out").iterdir() if p.suffix == ".tmp"]
 
 
-def test_pyplot_is_never_imported(tmp_path):
+def test_matplotlib_is_never_imported(tmp_path):
     code = ("import sys, numpy as np; from ies_bake.outputs.preview import write_previews; "
             f"write_previews({str(tmp_path)!r}, 'p', np.ones((4, 4, 3)), np.ones((4, 4))); "
-            "assert 'matplotlib.pyplot' not in sys.modules, 'pyplot imported'")
+            "assert 'matplotlib' not in sys.modules, 'matplotlib imported'")
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr
@@ -98,3 +105,33 @@ def test_rejects_bad_input(tmp_path):
         write_previews(tmp_path, "x", rgb, cov[:, :5])
     with pytest.raises(ValueError):
         write_previews(tmp_path, "../x", rgb, cov)
+
+
+def test_colour_lookup_matches_matplotlib():
+    """The stored table and the vectorised lookup give matplotlib's inferno colours (linear and
+    log scales), to the 8-bit rounding."""
+    mpl = pytest.importorskip("matplotlib")
+    from matplotlib import colors
+
+    cmap = mpl.colormaps["inferno"]
+    values = np.r_[np.geomspace(0.05, 5e3, 997), 0.0, 5e3]
+    for scale, vmin, vmax, norm in [("linear", 0.0, 5e3, colors.Normalize(0.0, 5e3)),
+                                    ("log", 0.05, 5e3, colors.LogNorm(0.05, 5e3))]:
+        shown = np.maximum(values, vmin) if scale == "log" else values   # zeros sit at the bottom, not "bad"
+        want = np.rint(cmap(norm(shown))[:, :3] * 255)
+        idx = colour_index(values, scale, vmin, vmax)
+        off = np.abs(INFERNO[idx].astype(float) - want).max(axis=1) > 1
+        assert off.sum() <= 2, scale                  # values on a row boundary (float rounding of log) ...
+        for i in np.flatnonzero(off):                 # ... take the neighbouring row
+            assert min(np.abs(INFERNO[j].astype(float) - want[i]).max() for j in (idx[i] - 1, idx[i] + 1)) <= 1
+    lux = np.geomspace(0.01, 1e4, 400).reshape(20, 20)
+    assert lux_scale(lux, np.ones(lux.shape, bool))[0] == "log"
+    assert lux_scale(np.linspace(1, 10, 400).reshape(20, 20), np.ones((20, 20), bool)) == ("linear", 0.0, 10.0)
+
+
+def test_srgb_table_matches_the_transfer_function():
+    lin = np.r_[np.random.default_rng(3).random(200_000), np.linspace(0, 1, 10_001)].astype(np.float32)
+    x = lin.astype(np.float64)
+    want = np.rint(255 * np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055))
+    diff = np.abs(srgb8(lin).astype(float) - want)
+    assert diff.max() <= 1 and (diff > 0).mean() < 1e-4      # off by one only at float32-rounded edges

@@ -1,15 +1,18 @@
 """PNG previews of a lightmap: a tone-mapped picture and a false-colour illuminance map with a
-legend. Uses matplotlib's object API (``matplotlib.figure.Figure``), never pyplot, so no global
-state or GUI backend is touched."""
+legend, drawn with numpy and Pillow (matplotlib is not imported: its figure machinery took more
+than half the demo's run time). The colour map is matplotlib's 'inferno', stored as a table in
+:mod:`.colormap`; the lookup is the same as matplotlib's, so the maps look as before."""
 from __future__ import annotations
 
 import io
+import math
 import os
 from pathlib import Path
 
 import numpy as np
 
 from .. import atomic
+from .colormap import INFERNO
 
 # Rec. 709 / sRGB luminance weights: the photometric (Y) part of linear RGB irradiance, so that
 # white light gives Y = R = G = B = illuminance in lux.
@@ -17,8 +20,14 @@ _LUMA = np.array([0.2126, 0.7152, 0.0722])
 # Reinhard x / (1 + x) maps x = 4 to 0.8: the 99th percentile of covered luminance lands there.
 _KEY = 4.0
 _UNCOVERED_GREY = 38                   # 8-bit sRGB value of texels no chart covers
-_LUX_FIG_INCHES = (6.4, 4.8)           # false-colour figure size at _LUX_DPI -> 640 x 480 px
-_LUX_DPI = 100
+_BAD_GREY = 89                         # 8-bit value of uncovered texels in the false-colour map
+_LUX_SIZE = (640, 480)                 # false-colour picture, px
+_MAP_BOX = (10, 30, 540, 440)          # x, y, width, height the lightmap is fitted into, px
+_BAR_BOX = (566, 40, 18, 400)          # colour bar x, y, width, height, px
+# zlib levels: 1 writes a 2048^2 tone-mapped PNG ~4x faster than the default 6 for a file about
+# 10 % larger; the small legend picture is worth level 6
+_TONEMAP_ZLIB = 1
+_LUX_ZLIB = 6
 _LUX_MAX_TEXELS = 1024                 # false-colour map subsampled to at most this per side
 _LOG_RANGE = 100.0                     # max / 5th percentile above which the scale is logarithmic
 
@@ -28,92 +37,180 @@ def _illuminance(rgb: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(y), np.maximum(y, 0.0), 0.0)
 
 
+def _srgb_to_linear(v: np.ndarray) -> np.ndarray:
+    return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4)
+
+
+# Linear values at which the 8-bit sRGB code steps up: code k (1..255) starts where the encoded
+# value reaches (k - 0.5) / 255, so the number of edges at or below a value is rint(255 *
+# sRGB(value)) without a power per pixel. The count is read from a table over 2^16 buckets of
+# [0, 1]: the code at a bucket's start, plus one past the edge inside it (edges are >= 3e-4 apart,
+# buckets 1.5e-5 wide, so a bucket holds at most one).
+_SRGB_EDGES = _srgb_to_linear((np.arange(1, 256) - 0.5) / 255.0).astype(np.float32)
+_BUCKETS = 1 << 16
+_starts = np.arange(_BUCKETS + 1, dtype=np.float64) / _BUCKETS
+_BUCKET_CODE = np.searchsorted(_SRGB_EDGES, _starts.astype(np.float32), side="right").astype(np.uint8)
+_BUCKET_EDGE = np.full(_BUCKETS + 1, np.inf, np.float32)
+_inside = np.searchsorted(_starts, _SRGB_EDGES, side="left") - 1    # bucket holding each edge
+_BUCKET_EDGE[_inside] = _SRGB_EDGES
+del _starts, _inside
+
+
+def srgb8(lin: np.ndarray) -> np.ndarray:
+    """rint(255 * sRGB(lin)) as uint8 for float32 ``lin`` in [0, 1] (sRGB transfer function)."""
+    q = (lin * np.float32(_BUCKETS)).astype(np.int32)
+    out = _BUCKET_CODE[q]
+    out += lin >= _BUCKET_EDGE[q]
+    return out
+
+
 def tonemap(rgb: np.ndarray, coverage: np.ndarray) -> np.ndarray:
     """Tone-map linear RGB lux (H, W, 3) to 8-bit sRGB (H, W, 3) uint8.
 
     Exposure puts the 99th percentile of covered luminance at 0.8 after the Reinhard curve
     L / (1 + L), applied to luminance so hues are kept; uncovered texels are dark grey.
+    Computed in float32 (a 2048^2 map in ~0.3 s).
     """
-    rgb = np.asarray(rgb, np.float64)
-    rgb = np.where(np.isfinite(rgb), np.maximum(rgb, 0.0), 0.0)
+    rgb = np.asarray(rgb, np.float32)
+    if not np.isfinite(rgb).all():
+        rgb = np.where(np.isfinite(rgb), rgb, np.float32(0.0))
+    rgb = np.maximum(rgb, np.float32(0.0))
     covered = np.asarray(coverage) > 0
-    y = rgb @ _LUMA
+    y = rgb @ _LUMA.astype(np.float32)
     p99 = float(np.percentile(y[covered], 99)) if covered.any() else 0.0
-    k = _KEY / p99 if p99 > 0 else 1.0
-    scale = k / (1.0 + k * y)                       # Reinhard on luminance, per-texel factor
+    k = np.float32(_KEY / p99 if p99 > 0 else 1.0)
+    scale = k / (np.float32(1.0) + k * y)           # Reinhard on luminance, per-texel factor
     lin = np.clip(rgb * scale[..., None], 0.0, 1.0)
-    srgb = np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * np.power(lin, 1 / 2.4) - 0.055)
-    out = np.rint(srgb * 255.0).astype(np.uint8)
+    out = srgb8(lin)
     out[~covered] = _UNCOVERED_GREY
     return out
 
 
-def _atomic(path: Path, write) -> None:
-    """Render with ``write(file)`` into memory, then write the bytes atomically."""
+def _png(image, compress_level: int) -> bytes:
     buf = io.BytesIO()
-    write(buf)
-    atomic.write_bytes(path, buf.getvalue())
+    image.save(buf, format="PNG", compress_level=compress_level)
+    return buf.getvalue()
 
 
-def write_previews(out_dir, name: str, rgb, coverage) -> list[Path]:
-    """Write ``<name>.png`` (tone-mapped, one pixel per texel) and ``<name>.lux.png``
-    (false-colour illuminance in lux with a colour bar, 800 x 600 px) into ``out_dir``.
+def check_name(name) -> str:
+    name = str(name)
+    if not name or "/" in name or os.sep in name or name in (".", ".."):
+        raise ValueError(f"preview name must be a plain file stem, got {name!r}")
+    return name
 
-    rgb : (H, W, 3) float32 irradiance, lux per channel; coverage : (H, W) float32 in [0, 1].
-    Returns the two paths. Both files are written atomically.
-    """
-    import matplotlib
-    from matplotlib import colors
-    from matplotlib.figure import Figure
-    from matplotlib.image import imsave
 
+def _check(rgb, coverage):
     rgb = np.asarray(rgb)
     coverage = np.asarray(coverage)
     if rgb.ndim != 3 or rgb.shape[2] != 3:
         raise ValueError(f"rgb must be (H, W, 3), got {rgb.shape}")
     if coverage.shape != rgb.shape[:2]:
         raise ValueError(f"coverage {coverage.shape} must match rgb {rgb.shape[:2]}")
-    name = str(name)
-    if not name or "/" in name or os.sep in name or name in (".", ".."):
-        raise ValueError(f"preview name must be a plain file stem, got {name!r}")
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    return rgb, coverage
 
-    png = out_dir / f"{name}.png"
-    tm = tonemap(rgb, coverage)
-    _atomic(png, lambda fh: imsave(fh, tm, format="png"))
 
+def tonemap_png(rgb, coverage) -> bytes:
+    """The tone-mapped preview (:func:`tonemap`, one pixel per texel) as PNG bytes."""
+    from PIL import Image
+
+    rgb, coverage = _check(rgb, coverage)
+    return _png(Image.fromarray(tonemap(rgb, coverage), "RGB"), _TONEMAP_ZLIB)
+
+
+def lux_scale(lux: np.ndarray, covered: np.ndarray) -> tuple[str, float, float]:
+    """(``"linear"`` or ``"log"``, vmin, vmax) lux of the false-colour map: logarithmic when the
+    covered maximum exceeds :data:`_LOG_RANGE` times the 5th percentile of the positive values
+    (then vmin is their 1st percentile, at least 1e-4 x max), else linear from 0."""
+    vals = lux[covered]
+    hi = float(vals.max()) if vals.size else 0.0
+    pos = vals[vals > 0]
+    if hi > 0 and pos.size and hi / max(np.percentile(pos, 5), 1e-30) > _LOG_RANGE:
+        return "log", max(float(np.percentile(pos, 1)), hi * 1e-4), hi
+    return "linear", 0.0, hi if hi > 0 else 1.0
+
+
+def colour_index(lux: np.ndarray, scale: str, vmin: float, vmax: float) -> np.ndarray:
+    """Row of :data:`INFERNO` for each lux value: the value normalised to [0, 1] on the scale
+    (clipped), times 256, floored, at most 255 (matplotlib's ListedColormap lookup)."""
+    lux = np.asarray(lux, np.float64)
+    if scale == "log":
+        t = np.log(np.maximum(lux, vmin) / vmin) / np.log(vmax / vmin)
+    else:
+        t = (lux - vmin) / (vmax - vmin)
+    t = np.clip(np.nan_to_num(t, nan=0.0), 0.0, 1.0)
+    return np.minimum((t * 256).astype(np.int64), 255)
+
+
+def _ticks(scale: str, vmin: float, vmax: float) -> list[float]:
+    if scale == "log":
+        lo, hi = math.ceil(math.log10(vmin) - 1e-9), math.floor(math.log10(vmax) + 1e-9)
+        ticks = [10.0 ** e for e in range(lo, hi + 1)]
+        if len(ticks) > 6:
+            ticks = ticks[::-(-len(ticks) // 6)]
+        return ticks or [vmin, vmax]
+    return [vmin + (vmax - vmin) * k / 4 for k in range(5)]
+
+
+def lux_png(name: str, rgb, coverage) -> bytes:
+    """The false-colour illuminance map (640 x 480 px): the lightmap in 'inferno' (uncovered
+    texels grey), a colour bar with lux labels, and min / mean / max lux in the title."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    rgb, coverage = _check(rgb, coverage)
     covered = coverage > 0
     lux = _illuminance(rgb)
     vals = lux[covered]
-    if vals.size:
-        lo, mean, hi = float(vals.min()), float(vals.mean()), float(vals.max())
-    else:
-        lo = mean = hi = 0.0
-    pos = vals[vals > 0]
-    if hi > 0 and pos.size and hi / max(np.percentile(pos, 5), 1e-30) > _LOG_RANGE:
-        vmin = max(float(np.percentile(pos, 1)), hi * 1e-4)
-        norm = colors.LogNorm(vmin=vmin, vmax=hi)
-        shown = np.maximum(lux, vmin)               # zeros would be "bad" on a log scale
-        scale = "log"
-    else:
-        norm = colors.Normalize(vmin=0.0, vmax=hi if hi > 0 else 1.0)
-        shown = lux
-        scale = "linear"
-    step = max(1, -(-max(lux.shape) // _LUX_MAX_TEXELS))
-    shown = np.ma.masked_array(shown, mask=~covered)[::step, ::step]
-    cmap = matplotlib.colormaps["inferno"].with_extremes(bad=(0.35, 0.35, 0.35))
+    lo, mean, hi = (float(vals.min()), float(vals.mean()), float(vals.max())) if vals.size else (0.0, 0.0, 0.0)
+    scale, vmin, vmax = lux_scale(lux, covered)
 
-    fig = Figure(figsize=_LUX_FIG_INCHES, dpi=_LUX_DPI)
-    ax = fig.add_subplot()
-    im = ax.imshow(shown, cmap=cmap, norm=norm, interpolation="nearest",
-                   extent=(0, lux.shape[1], lux.shape[0], 0))
-    # no tick labels on the image: the legend and the title carry the numbers, and axis text was
-    # most of the drawing time (previews of a 10-instance scene took longer than its bake)
-    ax.set_axis_off()
-    ax.set_title(f"{name}: min {lo:.4g} / mean {mean:.4g} / max {hi:.4g} lx ({scale} scale)",
-                 fontsize=10)
-    fig.colorbar(im, ax=ax, label="illuminance [lx]")
-    lux_png = out_dir / f"{name}.lux.png"
-    _atomic(lux_png, lambda fh: fig.savefig(fh, format="png", dpi=_LUX_DPI))
-    return [png, lux_png]
+    step = max(1, -(-max(lux.shape) // _LUX_MAX_TEXELS))
+    sub, sub_cov = lux[::step, ::step], covered[::step, ::step]
+    pixels = INFERNO[colour_index(sub, scale, vmin, vmax)]
+    pixels[~sub_cov] = _BAD_GREY
+    img = Image.fromarray(np.ascontiguousarray(pixels), "RGB")
+    h, w = sub.shape
+    fit = min(_MAP_BOX[2] / w, _MAP_BOX[3] / h)
+    size = (max(1, round(w * fit)), max(1, round(h * fit)))
+    img = img.resize(size, Image.Resampling.NEAREST)
+
+    canvas = Image.new("RGB", _LUX_SIZE, (255, 255, 255))
+    x0 = _MAP_BOX[0] + (_MAP_BOX[2] - size[0]) // 2
+    y0 = _MAP_BOX[1] + (_MAP_BOX[3] - size[1]) // 2
+    canvas.paste(img, (x0, y0))
+    # colour bar: top row is vmax, bottom row vmin, each row the colour of its value
+    bx, by, bw, bh = _BAR_BOX
+    rows = np.arange(bh)[::-1] / max(bh - 1, 1)
+    values = vmin * (vmax / vmin) ** rows if scale == "log" else vmin + (vmax - vmin) * rows
+    bar = np.repeat(INFERNO[colour_index(values, scale, vmin, vmax)][:, None, :], bw, axis=1)
+    canvas.paste(Image.fromarray(np.ascontiguousarray(bar), "RGB"), (bx, by))
+
+    draw = ImageDraw.Draw(canvas)
+    font = ImageFont.load_default()
+    draw.rectangle((bx - 1, by - 1, bx + bw, by + bh), outline=(0, 0, 0))
+    for v in _ticks(scale, vmin, vmax):
+        frac = (math.log(v / vmin) / math.log(vmax / vmin)) if scale == "log" else (v - vmin) / (vmax - vmin)
+        y = by + round((1.0 - frac) * (bh - 1))
+        draw.line((bx + bw, y, bx + bw + 4, y), fill=(0, 0, 0))
+        draw.text((bx + bw + 7, y), f"{v:.4g}", fill=(0, 0, 0), font=font, anchor="lm")
+    draw.text((bx + bw // 2, by - 6), "lx", fill=(0, 0, 0), font=font, anchor="ms")
+    title = f"{name}: min {lo:.4g} / mean {mean:.4g} / max {hi:.4g} lx ({scale} scale)"
+    draw.text((_LUX_SIZE[0] // 2, 14), title, fill=(0, 0, 0), font=font, anchor="mm")
+    return _png(canvas, _LUX_ZLIB)
+
+
+def write_previews(out_dir, name: str, rgb, coverage, *, names: tuple[str, str] | None = None) -> list[Path]:
+    """Write ``<name>.png`` (tone-mapped, one pixel per texel) and ``<name>.lux.png``
+    (false-colour illuminance in lux with a colour bar, 640 x 480 px) into ``out_dir``, or the
+    two file names given as ``names``.
+
+    rgb : (H, W, 3) float32 irradiance, lux per channel; coverage : (H, W) float32 in [0, 1].
+    Returns the two paths. Both files are written atomically (:mod:`ies_bake.atomic`).
+    """
+    rgb, coverage = _check(rgb, coverage)
+    name = check_name(name)
+    out_dir = Path(out_dir)
+    png_name, lux_name = names or (f"{name}.png", f"{name}.lux.png")
+    png, lux = out_dir / check_name(png_name), out_dir / check_name(lux_name)
+    atomic.write_bytes(png, tonemap_png(rgb, coverage))
+    atomic.write_bytes(lux, lux_png(name, rgb, coverage))
+    return [png, lux]
