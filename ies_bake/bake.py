@@ -36,6 +36,7 @@ from .device.runner import pooled_runner
 from .layout import bands, lightmap_size, tiles
 from .outputs.dilate import dilate
 from .outputs.report import bake_report, lux_stats
+from .progress import phase
 from .scene.build import load_scene
 from .scene.model import Scene
 from .settings import BakeSettings
@@ -204,23 +205,29 @@ def _bake_tile(run: _Run, tex, a: int, b: int, starts: np.ndarray, img: np.ndarr
         cov[texel] = e[:, 3]
 
 
-def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None = None) -> BakeResult:
+def bake(scene, settings: BakeSettings | None = None, *, progress=None) -> BakeResult:
     """Bake direct irradiance lightmaps.
 
     scene : a :class:`ies_bake.scene.Scene`, or a path to a .gltf/.glb (loaded with the settings'
             uv_set / generate_uvs / allow_external).
     settings : :class:`BakeSettings` (defaults if None).
-    progress : show a tqdm bar on stderr; None = only when stderr is a terminal.
+    progress : show a tqdm bar on stderr; None = only when stderr is a terminal. Or a tqdm-like
+               bar the caller owns (the CLI's one bar over load, bake and write): the bake shows
+               its load and texel phases on it (:func:`ies_bake.progress.phase`) and leaves it open.
 
     Returns a :class:`BakeResult`; nothing is written (see :func:`write_outputs`).
     """
     settings = settings or BakeSettings()
     stages = Stages()
     t_start, c_start = time.perf_counter(), time.process_time()
+    shared_bar = progress if progress is not None and not isinstance(progress, bool) else None
     if not isinstance(scene, Scene):
+        phase(shared_bar, "loading", 1, "scene")
         with stages("load"):
             scene = load_scene(scene, uv_set=settings.uv_set, generate_uvs=settings.generate_uvs,
                                allow_external=settings.allow_external)
+        if shared_bar is not None:
+            shared_bar.update(1)
 
     # One helper thread takes the single-threaded work that can overlap the main thread's: the
     # BVH build while the profiles are resampled, the kernels built and the first band
@@ -263,15 +270,18 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
 
         L = pack.count
         S = settings.samples
-        try:
-            from tqdm import tqdm
+        if shared_bar is not None:
+            phase(shared_bar, "baking", sum(w * h for w, h in sizes), "texel")
+        else:
+            try:
+                from tqdm import tqdm
 
-            bar = tqdm(total=sum(w * h for w, h in sizes), unit="texel", unit_scale=True, desc="baking",
-                       disable=(None if progress is None else not progress), leave=False)
-        except ImportError:  # progress is a nicety; the bake does not depend on it
-            bar = None
+                bar = tqdm(total=sum(w * h for w, h in sizes), unit="texel", unit_scale=True, desc="baking",
+                           disable=(None if progress is None else not progress), leave=False)
+            except ImportError:  # progress is a nicety; the bake does not depend on it
+                bar = None
         run = _Run(settings, backend, vis, eps, L, max(S * S, min(settings.tile_size, PAIR_BUDGET // max(L, 1))),
-                   stages, bar)
+                   stages, shared_bar if shared_bar is not None else bar)
         results = _bake_bands(run, scene, sizes, itertools.chain([first] if first else [], band_source))
         kernel_times, reused = {}, False
         if runner is not None:     # read before the runner goes back to the pool

@@ -131,23 +131,29 @@ def build_demo_scene(path, *, profiles_dir=None) -> Path:
     return path
 
 
-def run_demo(out_dir, settings=None) -> dict:
-    """Build the demo scene into ``out_dir``, bake it, write every output; returns the report
-    (with ``outputs.scene`` the .glb written and ``outputs.profiles`` the folder of its profiles)."""
-    from .. import atomic
+def run_demo(out_dir, settings=None, *, progress=None) -> dict:
+    """Build the demo scene, bake it and write it with every output into ``out_dir`` as one set
+    (``demo_room.glb`` and ``profiles/`` beside the lightmaps); returns the report (with
+    ``outputs.scene`` the .glb and ``outputs.profiles`` the folder of its profiles).
+    progress : a tqdm-like bar (:mod:`ies_bake.progress`) or None."""
+    import tempfile
+
     from ..bake import bake
+    from ..outputs.folder import check_target
     from ..outputs.write import write_outputs
     from ..settings import BakeSettings
     from .profiles import DEMO_PROFILES, profile_dir
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    scene_path = build_demo_scene(out / "demo_room.glb")
-    # the profiles beside the scene too, so `ies-bake ies info` can be tried on them
-    (out / "profiles").mkdir(exist_ok=True)
-    for name in DEMO_PROFILES:
-        atomic.write_bytes(out / "profiles" / name, (profile_dir() / name).read_bytes())
-    result = bake(scene_path, settings or BakeSettings())
-    report = write_outputs(result, out, scene_name="demo_room")
+    out = check_target(out_dir)            # before the bake: a bad -o fails at once
+    with tempfile.TemporaryDirectory(prefix="ies_bake-demo-") as tmp:
+        built = build_demo_scene(Path(tmp) / "demo_room.glb")
+        result = bake(built, settings or BakeSettings(), progress=progress)
+        # the scene and its profiles are part of the set (so `ies-bake ies info` can be tried on
+        # them); the report names the scene where it ends up
+        extra = {"demo_room.glb": built.read_bytes()}
+        extra.update({f"profiles/{name}": (profile_dir() / name).read_bytes() for name in DEMO_PROFILES})
+        result.scene.path = str(out / "demo_room.glb")
+        result.report["scene"] = result.scene.path
+        report = write_outputs(result, out, scene_name="demo_room", extra=extra, progress=progress)
     report["outputs"]["profiles"] = str(out / "profiles")
     return report

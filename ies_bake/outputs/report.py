@@ -54,6 +54,8 @@ def bake_report(scene, settings, pack, results, totals, eps, backend, kernel_tim
         "settings": settings.to_dict(),
         "warnings": list(getattr(scene, "warnings", [])),
     }
+    if not scene.lights:
+        report["warnings"].append("the scene has no lights: every lightmap is zero")
     overlaps = [r.name for r in results if r.stats["overlap_samples"]]
     if overlaps:
         report["warnings"].append("overlapping lightmap UVs in: " + ", ".join(overlaps))

@@ -6,7 +6,7 @@ import copy
 import os
 from pathlib import Path
 import posixpath
-from typing import Any, Mapping
+from typing import Any, Iterable, Mapping
 import urllib.parse
 
 import numpy as np
@@ -23,7 +23,7 @@ from .gltf_read import URI_SCHEME, GltfAsset, resolve_uri_path
 
 
 def write_baked_gltf(asset: GltfAsset, out_path: str | os.PathLike, lightmaps: Mapping[int, Mapping[str, Any]],
-                     *, embed_limit: int = 4096) -> None:
+                     *, embed_limit: int = 4096, reserved: Iterable[str] = ()) -> list[str]:
     """Write ``asset`` as ``out_path`` (.gltf, or .glb) with each lit node naming its lightmap.
 
     lightmaps : node index -> {"uri": "<instance>.exr" (a relative file path, not yet
@@ -31,6 +31,11 @@ def write_baked_gltf(asset: GltfAsset, out_path: str | os.PathLike, lightmaps: M
         "encoding" (default "linear"), and any extra keys, copied}.
     embed_limit : the merged binary data is embedded as a data URI when it is at most this many
         bytes, else written as ``<stem>.bin`` beside the glTF.
+    reserved : file names (relative to the output folder, ``/``-separated) that other outputs use;
+        a copied image or IES file that would land on one (or on the glTF or .bin) is renamed
+        ``<stem>_<k><suffix>`` instead, compared ignoring case.
+
+    Returns the files written, relative to the glTF's folder (``/``-separated).
 
     See the module docstring for the ``IESBAKE_lightmap`` convention. All input buffers are merged
     into one (bufferViews rebased); external images and IES files are copied beside the output.
@@ -62,7 +67,8 @@ def write_baked_gltf(asset: GltfAsset, out_path: str | os.PathLike, lightmaps: M
     _write_generated_uvs(asset, doc, writer)
 
     bin_name = out_path.stem + ".bin"
-    copier = _ResourceCopier(asset, out_dir, {out_path.name.lower(), bin_name.lower()})
+    copier = _ResourceCopier(asset, out_dir, {out_path.name.lower(), bin_name.lower(),
+                                              *(posixpath.normpath(r).lower() for r in reserved)})
     for i, img in enumerate(doc.get("images") or []):
         if isinstance(img, dict) and "uri" in img:
             img["uri"] = copier(img["uri"], f"/images/{i}/uri")
@@ -98,6 +104,7 @@ def write_baked_gltf(asset: GltfAsset, out_path: str | os.PathLike, lightmaps: M
                 buf["uri"] = "data:application/octet-stream;base64," + base64.b64encode(bytes(blob)).decode("ascii")
             else:
                 atomic.write_bytes(out_dir / bin_name, bytes(blob))
+                copier.written.append(bin_name)
                 buf["uri"] = urllib.parse.quote(bin_name)
         doc["buffers"] = [buf]
     else:
@@ -106,6 +113,7 @@ def write_baked_gltf(asset: GltfAsset, out_path: str | os.PathLike, lightmaps: M
         atomic.write_bytes(out_path, pack_glb(doc, bytes(blob)))
     else:
         atomic.write_bytes(out_path, dump_json(doc))
+    return copier.written + [out_path.name]
 
 
 class _ResourceCopier:
@@ -114,6 +122,7 @@ class _ResourceCopier:
     def __init__(self, asset: GltfAsset, out_dir: Path, used: set[str]):
         self.asset, self.out_dir, self.used = asset, out_dir, used
         self.done: dict[str, str] = {}
+        self.written: list[str] = []
 
     def __call__(self, uri: Any, pointer: str) -> Any:
         """The uri to write for ``uri`` (data: URIs unchanged), after copying its file."""
@@ -132,7 +141,7 @@ class _ResourceCopier:
         rel = posixpath.normpath(urllib.parse.unquote(uri).replace("\\", "/"))
         inside = (not URI_SCHEME.match(uri) and not rel.startswith("/") and rel != ".."
                   and not rel.startswith("../") and not os.path.isabs(rel))
-        if inside:  # same relative place: the URI string stays exactly as it was
+        if inside and rel.lower() not in self.used:  # same relative place: the URI string stays as it was
             new_uri, dest = uri, self.out_dir / rel
         else:
             stem, suffix = os.path.splitext(src.name)
@@ -148,6 +157,7 @@ class _ResourceCopier:
             same = False
         if not same:
             atomic.write_bytes(dest, data)
+            self.written.append(posixpath.normpath(str(dest.relative_to(self.out_dir)).replace(os.sep, "/")))
         self.done[key] = new_uri
         return new_uri
 
