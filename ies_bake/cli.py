@@ -1,6 +1,7 @@
 """``ies-bake``: a thin shell over the API. Each command turns its arguments into one call.
 
-    ies-bake bake SCENE -o OUT [options]     bake lightmaps for a .gltf/.glb scene
+    ies-bake bake SCENE -o OUT [options]     bake lightmaps for a .gltf/.glb scene (or a mesh file
+                                             .obj/.ply/.stl/.off/.dae/.3mf with --lights lights.json)
     ies-bake demo [-o OUT]                   build the built-in furnished room and bake it
     ies-bake ies info FILE [--json] [--plot OUT.png]
     ies-bake devices                         list OpenCL devices
@@ -77,8 +78,12 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("bake", help="bake lightmaps for a .gltf/.glb scene")
-    p.add_argument("scene", help=".gltf or .glb file with EXT_lights_ies (or KHR_lights_punctual) lights")
-    p.add_argument("-o", "--output", required=True, metavar="OUT", help="output folder")
+    p.add_argument("scene", help=".gltf or .glb file with EXT_lights_ies (or KHR_lights_punctual) lights, or "
+                                 ".obj/.ply/.stl/.off/.dae/.3mf with --lights")
+    p.add_argument("-o", "--output", required=True, metavar="OUT",
+                   help="output folder, replaced as a whole when the bake is written")
+    p.add_argument("--lights", metavar="LIGHTS.json",
+                   help="lights of a mesh file: name, position, rotation, profile, multiplier, color per light")
     p.add_argument("--uv-set", type=int, choices=(0, 1), default=1, help="TEXCOORD_n holding lightmap UVs (default 1)")
     p.add_argument("--generate-uvs", action="store_true", help="generate lightmap UVs with xatlas where missing")
     p.add_argument("--allow-external", action="store_true",
@@ -109,7 +114,7 @@ def _print_bake_summary(report: dict, out: Path) -> None:
     s = report["seconds"]
     culled = report["pairs_culled"] / report["pairs"] * 100 if report["pairs"] else 0.0
     print(f"  {report['pairs']:,} texel-light pairs, {culled:.1f}% culled before tracing, "
-          f"{report['rays']:,} shadow rays; {s.get('total', 0):.2f} s")
+          f"{report['rays']:,} shadow rays; bake {s.get('total', 0):.2f} s, write {s.get('write', 0):.2f} s")
     for w in report.get("warnings", []):
         print(f"  warning: {w}")
     outs = report.get("outputs", {})
@@ -119,13 +124,37 @@ def _print_bake_summary(report: dict, out: Path) -> None:
 
 
 def _cmd_bake(args) -> int:
+    import time
+
     from .bake import bake
+    from .outputs.folder import check_target
     from .outputs.write import write_outputs
+    from .progress import make_bar, phase
+    from .scene.mesh_formats import check_scene_format, load_mesh_scene
 
     settings = _settings_from(args, uv_set=args.uv_set, generate_uvs=args.generate_uvs,
                               allow_external=args.allow_external)
-    result = bake(args.scene, settings, progress=None)
-    report = write_outputs(result, args.output)
+    kind = check_scene_format(args.scene, args.lights)     # fail before any work
+    check_target(args.output)
+    bar = make_bar()
+    try:
+        scene, load_s = args.scene, None
+        if kind == "mesh":
+            t0 = time.perf_counter()
+            phase(bar, "loading", 1, "scene")
+            scene = load_mesh_scene(args.scene, args.lights, allow_external=args.allow_external)
+            load_s = time.perf_counter() - t0
+            if bar is not None:
+                bar.update(1)
+        result = bake(scene, settings, progress=bar)
+        if load_s is not None:    # loaded here, not by bake(): count it as the bake's load stage
+            sec = result.report["seconds"]
+            sec["load"] = sec.get("load", 0.0) + load_s
+            sec["total"] = sec.get("total", 0.0) + load_s
+        report = write_outputs(result, args.output, progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
     if args.json:
         print(json.dumps(report, indent=2))
     else:
@@ -135,8 +164,14 @@ def _cmd_bake(args) -> int:
 
 def _cmd_demo(args) -> int:
     from .demo import run_demo
+    from .progress import make_bar
 
-    report = run_demo(args.output, _settings_from(args, default_density=DEMO_TEXEL_DENSITY))
+    bar = make_bar()
+    try:
+        report = run_demo(args.output, _settings_from(args, default_density=DEMO_TEXEL_DENSITY), progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
     if args.json:
         print(json.dumps(report, indent=2))
     else:
