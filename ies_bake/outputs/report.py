@@ -64,6 +64,8 @@ def bake_report(scene, settings, pack, results, totals, eps, backend, kernel_tim
     for k, prof in enumerate(getattr(scene, "profiles", [])):
         label = prof.path or f"profile {k}"
         report["warnings"].extend(f"IES profile {label!r}: {w}" for w in profile_warnings(prof))
+    if not scene.lights:
+        report["warnings"].append("the scene has no lights: every lightmap is zero")
     overlaps = [r.name for r in results if r.stats["overlap_samples"]]
     if overlaps:
         report["warnings"].append("overlapping lightmap UVs in: " + ", ".join(overlaps))
