@@ -33,6 +33,7 @@ from .device import make_backend
 from .device.limits import PAIR_BUDGET, RAY_BATCH
 from .device.pack import pack_lights
 from .device.runner import pooled_runner
+from .indirect import gather_indirect
 from .layout import bands, lightmap_size, tiles
 from .outputs.dilate import dilate
 from .outputs.report import bake_report, lux_stats
@@ -273,6 +274,9 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
         run = _Run(settings, backend, vis, eps, L, max(S * S, min(settings.tile_size, PAIR_BUDGET // max(L, 1))),
                    stages, bar)
         results = _bake_bands(run, scene, sizes, itertools.chain([first] if first else [], band_source))
+        indirect = None
+        if settings.bounces > 0:       # bounced light on top of the finished direct maps
+            indirect = gather_indirect(scene, results, settings, vis, runner, eps, stages)
         kernel_times, reused = {}, False
         if runner is not None:     # read before the runner goes back to the pool
             kernel_times = {"build": runner.times.build_seconds, **runner.times.kernel_seconds}
@@ -289,4 +293,6 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
 
     report = bake_report(scene, settings, pack, results, run.totals, eps, backend, kernel_times, reused,
                          stages, t_start, c_start)
+    if indirect is not None:
+        report.update(indirect)
     return BakeResult(scene, settings, results, report)

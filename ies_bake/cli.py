@@ -23,6 +23,8 @@ from .settings import BakeSettings
 #: The demo room bakes at 32 texels per metre (3 cm texels) unless told otherwise: about 0.6 M
 #: texels, a second or two on 2 cores.
 DEMO_TEXEL_DENSITY = 32.0
+#: The demo gathers three bounces of indirect light unless told otherwise.
+DEMO_BOUNCES = 3
 
 
 def _add_bake_options(p: argparse.ArgumentParser) -> None:
@@ -47,11 +49,21 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shadow-bias", type=float, default=None, metavar="M", help="shadow ray offset in metres (default: 1e-4 x scene size)")
     p.add_argument("--profile-resolution", type=int, default=d.profile_resolution, metavar="R",
                    help=f"octahedral grid size the IES profiles are resampled to (default {d.profile_resolution})")
+    p.add_argument("--bounces", type=int, default=None, metavar="N",
+                   help=f"indirect bounces, 0..16 (default {d.bounces}; demo: {DEMO_BOUNCES})")
+    p.add_argument("--indirect-rays", type=int, default=d.indirect_rays, metavar="K",
+                   help=f"rays per gather point, a power of two in 16..4096 (default {d.indirect_rays})")
+    p.add_argument("--indirect-scale", type=int, default=d.indirect_scale, metavar="F",
+                   help=f"gather indirect light on a 1/F lightmap per axis, 1..16 (default {d.indirect_scale})")
+    p.add_argument("--default-albedo", type=float, default=d.default_albedo, metavar="A",
+                   help=f"albedo of surfaces without one, in [0, 1] (default {d.default_albedo:g})")
+    p.add_argument("--albedo", type=float, default=None, metavar="A", help="one albedo in [0, 1] for every surface")
     p.add_argument("--no-previews", action="store_true", help="do not write PNG previews")
     p.add_argument("--json", action="store_true", help="print report.json to stdout")
 
 
-def _settings_from(args, *, default_density: float | None = None, **extra) -> BakeSettings:
+def _settings_from(args, *, default_density: float | None = None, default_bounces: int = 0,
+                   **extra) -> BakeSettings:
     d = BakeSettings()
     density = args.texel_density
     if density is None:
@@ -63,6 +75,8 @@ def _settings_from(args, *, default_density: float | None = None, **extra) -> Ba
         inside_rays=args.inside_rays, shadows=not args.no_shadows, shadow_bias=args.shadow_bias,
         device=args.device, tile_size=args.tile_size, threads=args.threads,
         profile_resolution=args.profile_resolution, half=args.half, previews=not args.no_previews,
+        bounces=default_bounces if args.bounces is None else args.bounces, indirect_rays=args.indirect_rays,
+        indirect_scale=args.indirect_scale, default_albedo=args.default_albedo, albedo=args.albedo,
         **extra,
     )
 
@@ -136,7 +150,8 @@ def _cmd_bake(args) -> int:
 def _cmd_demo(args) -> int:
     from .demo import run_demo
 
-    report = run_demo(args.output, _settings_from(args, default_density=DEMO_TEXEL_DENSITY))
+    report = run_demo(args.output, _settings_from(args, default_density=DEMO_TEXEL_DENSITY,
+                                                    default_bounces=DEMO_BOUNCES))
     if args.json:
         print(json.dumps(report, indent=2))
     else:

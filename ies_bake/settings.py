@@ -52,6 +52,20 @@ class BakeSettings:
       profile_resolution : int
           Octahedral grid size R (R x R cells) each IES profile is resampled to for the kernels.
 
+    Bounced light (Lambertian surfaces; see ies_bake.indirect):
+      bounces : int
+          Indirect bounces N gathered after the direct pass, 0..16; 0 is the direct bake, bit
+          for bit.
+      indirect_rays : int
+          K cosine-weighted quasi-Monte Carlo rays per gather point, a power of two in 16..4096.
+      indirect_scale : int
+          Indirect light is gathered on a lightmap 1/f the size per axis (f = 1..16) and
+          interpolated up to the full map; 1 gathers at every texel.
+      default_albedo : float
+          Diffuse albedo in [0, 1] of surfaces whose material gives none.
+      albedo : float or None
+          One albedo in [0, 1] for every surface (overrides materials), or None.
+
     Output:
       half : bool
           Write EXR channels as half floats instead of float32.
@@ -80,6 +94,11 @@ class BakeSettings:
     tile_size: int = 262144
     threads: int | None = None
     profile_resolution: int = 256
+    bounces: int = 0
+    indirect_rays: int = 256
+    indirect_scale: int = 4
+    default_albedo: float = 0.5
+    albedo: float | None = None
     half: bool = False
     previews: bool = True
     uv_set: int = 1
@@ -110,6 +129,20 @@ class BakeSettings:
             bad("threads", f"must be in 1..256, got {self.threads}")
         if not (8 <= self.profile_resolution <= 2048):
             bad("profile_resolution", f"must be in 8..2048, got {self.profile_resolution}")
+        if not (0 <= self.bounces <= 16):
+            bad("bounces", f"must be in 0..16, got {self.bounces}")
+        from .indirect.qmc import check_rays
+
+        try:
+            check_rays(self.indirect_rays)
+        except ValueError as exc:
+            bad("indirect_rays", str(exc))
+        if not (1 <= self.indirect_scale <= 16):
+            bad("indirect_scale", f"must be in 1..16, got {self.indirect_scale}")
+        if not (0.0 <= self.default_albedo <= 1.0):       # NaN fails too
+            bad("default_albedo", f"must be in [0, 1], got {self.default_albedo}")
+        if self.albedo is not None and not (0.0 <= self.albedo <= 1.0):
+            bad("albedo", f"must be in [0, 1], got {self.albedo}")
         if self.uv_set not in (0, 1):
             bad("uv_set", f"must be 0 or 1, got {self.uv_set}")
 

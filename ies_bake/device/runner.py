@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import BakeError
 
 #: Kernel sources, joined in this order into one program.
-KERNEL_FILES = ("irradiance.cl",)
+KERNEL_FILES = ("irradiance.cl", "bounce.cl")
 
 #: Every launch uses this work-group size (global sizes are padded to a multiple). PoCL compiles one
 #: specialisation per distinct local size, so a fixed size keeps the cold build to one compile.

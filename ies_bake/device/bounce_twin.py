@@ -1,0 +1,129 @@
+"""numpy twins of the bounce kernels (``kernels/bounce.cl``), float32 like the kernels, and
+:class:`BounceTwin`, the gather backend of ``--device numpy`` with the interface of
+:class:`ies_bake.device.bounce.OpenCLBounce`. tests/test_bounce_kernels.py holds them together."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..indirect.qmc import mix32
+
+_F = np.float32
+
+
+def gather_origin(p: np.ndarray, n: np.ndarray, eps: float) -> np.ndarray:
+    """Gather-ray origins, (n, 3) float32 metres: points moved ``eps`` m along their unit geometric
+    normals (twin of the kernel's ``ib_gather_origin``, the one place the offset is made)."""
+    return (p + _F(eps) * n).astype(np.float32)
+
+
+def gather_rays(pos, geo, key, sobol, lk: int, bounce: int, eps: float, shift):
+    """Twin of ``gather_rays``: origins (n K, 3) relative to ``shift`` and unit directions
+    (n K, 3), float32, point-major (ray q = i K + j). pos/geo (n, 3) float32, key (n,) uint32,
+    sobol (K/2, 2) uint32."""
+    pos, geo = np.asarray(pos, np.float32), np.asarray(geo, np.float32)
+    n, K = pos.shape[0], 1 << lk
+    j = np.arange(K)
+    h = (j >> (lk - 1)).astype(np.uint32)
+    s = j & ((K >> 1) - 1)
+    with np.errstate(over="ignore"):
+        salt = mix32(np.uint32(2) * np.uint32(bounce) + h + np.uint32(0x9E3779B9))     # (K,)
+    seed = mix32(np.asarray(key, np.uint32)[:, None] ^ salt[None, :])                 # (n, K)
+    sy = mix32(seed ^ np.uint32(0x68E31DA4))
+    u1 = ((sobol[s, 0][None, :] ^ seed) >> np.uint32(8)).astype(_F) * _F(2.0 ** -24) + _F(2.0 ** -25)
+    u2 = ((sobol[s, 1][None, :] ^ sy) >> np.uint32(8)).astype(_F) * _F(2.0 ** -24) + _F(2.0 ** -25)
+    r = np.sqrt(u1)
+    phi = _F(2.0 * np.pi) * u2
+    lx, ly = r * np.cos(phi), r * np.sin(phi)
+    lz = np.sqrt(np.maximum(_F(0), _F(1) - u1))
+    nx, ny, nz = (geo[:, c:c + 1] for c in range(3))
+    sg = np.where(nz >= 0, _F(1), _F(-1))
+    a = _F(-1) / (sg + nz)
+    b = nx * ny * a
+    t = (_F(1) + sg * nx * nx * a, sg * b, -sg * nx)
+    bt = (b, sg + ny * ny * a, -ny)
+    n3 = (nx, ny, nz)
+    d = np.stack([t[c] * lx + bt[c] * ly + n3[c] * lz for c in range(3)], axis=-1).reshape(-1, 3)
+    o = gather_origin(pos, geo, eps) - np.asarray(shift, np.float32)[:3]
+    return np.repeat(o, K, axis=0).astype(np.float32), d.astype(np.float32)
+
+
+def gather_hits(prim, org, dirs, tri, tri_map, maps, atlas) -> np.ndarray:
+    """Twin of ``gather_hits``: (n, 4) float32 radiosity R, G, B seen by each ray (0 for misses,
+    back faces and edge-on hits) and 1 for back-face hits. Layouts as in the kernel."""
+    prim = np.asarray(prim, np.int64)
+    n = prim.shape[0]
+    out = np.zeros((n, 4), np.float32)
+    hit = np.flatnonzero(prim >= 0)
+    if hit.size == 0:
+        return out
+    f = prim[hit]
+    t = np.asarray(tri, np.float32)[f]
+    d = np.asarray(dirs, np.float32)[hit]
+    o = np.asarray(org, np.float32)[hit]
+    e1, e2 = t[:, 4:7], t[:, 8:11]
+    p = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, p)
+    front = det > 0
+    out[hit, 3] = (det < 0).astype(np.float32)
+    inv = np.divide(_F(1), det, out=np.zeros_like(det), where=front)
+    s = o - t[:, 0:3]
+    b1 = np.clip(np.einsum("ij,ij->i", s, p) * inv, 0, 1)
+    b2 = np.clip(np.einsum("ij,ij->i", d, np.cross(s, e1)) * inv, 0, 1)
+    tot = b1 + b2
+    over = tot > 1
+    b1 = np.where(over, b1 / np.where(over, tot, 1), b1)
+    b2 = np.where(over, b2 / np.where(over, tot, 1), b2)
+    u = t[:, 3] + b1 * (t[:, 11] - t[:, 3]) + b2 * (t[:, 13] - t[:, 3])
+    v = t[:, 7] + b1 * (t[:, 12] - t[:, 7]) + b2 * (t[:, 14] - t[:, 7])
+    m = np.asarray(tri_map, np.int64)[f]
+    mp = np.asarray(maps, np.int64)
+    off, W, H = mp[m, 0], mp[m, 1], mp[m, 2]
+    x = np.clip(u * W.astype(_F) - _F(0.5), 0, (W - 1).astype(_F))
+    y = np.clip(v * H.astype(_F) - _F(0.5), 0, (H - 1).astype(_F))
+    x0, y0 = x.astype(np.int64), y.astype(np.int64)
+    x1, y1 = np.minimum(x0 + 1, W - 1), np.minimum(y0 + 1, H - 1)
+    fx, fy = (x - x0).astype(_F), (y - y0).astype(_F)
+    A = np.asarray(atlas, np.float32)
+    rgb = ((1 - fx) * (1 - fy))[:, None] * A[off + y0 * W + x0, :3] \
+        + (fx * (1 - fy))[:, None] * A[off + y0 * W + x1, :3] \
+        + ((1 - fx) * fy)[:, None] * A[off + y1 * W + x0, :3] \
+        + (fx * fy)[:, None] * A[off + y1 * W + x1, :3]
+    out[hit, :3] = np.where(front[:, None], rgb, 0)
+    return out
+
+
+def gather_accumulate(hits, lk: int) -> np.ndarray:
+    """Twin of ``gather_accumulate``: hits (n K, 4) -> (n, 8) float32 (mean RGB lux, back-face
+    share, half-difference RGB, 0)."""
+    K = 1 << lk
+    h = np.asarray(hits, np.float64).reshape(-1, K, 4)
+    a, b = h[:, :K // 2].sum(axis=1), h[:, K // 2:].sum(axis=1)
+    out = np.zeros((h.shape[0], 8), np.float32)
+    out[:, :3] = (a[:, :3] + b[:, :3]) / K
+    out[:, 3] = (a[:, 3] + b[:, 3]) / K
+    out[:, 4:7] = 0.5 * (a[:, :3] - b[:, :3]) / (K // 2)
+    return out
+
+
+class BounceTwin:
+    """The gather backend in numpy (``--device numpy``); see OpenCLBounce for the interface."""
+
+    name = "numpy"
+
+    def __init__(self, sobol: np.ndarray, lk: int):
+        self.sobol, self.lk = np.asarray(sobol, np.uint32), int(lk)
+
+    def set_scene(self, tri, tri_map, maps) -> None:
+        self.tri, self.tri_map, self.maps = tri, tri_map, maps
+
+    def set_atlas(self, atlas) -> None:
+        self.atlas = atlas
+
+    def gather(self, pos, geo, key, bounce: int, eps: float, shift, trace) -> np.ndarray:
+        org, dirs = gather_rays(pos, geo, key, self.sobol, self.lk, bounce, eps, shift)
+        prim = trace(org, dirs)
+        return gather_accumulate(gather_hits(prim, org, dirs, self.tri, self.tri_map, self.maps,
+                                             self.atlas), self.lk)
+
+    def close(self) -> None:
+        pass

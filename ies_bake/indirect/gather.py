@@ -1,0 +1,218 @@
+"""Bounced light after the direct pass: Lambertian radiosity gathered bounce by bounce.
+
+Physics. Radiosity (exitance) B_k(q) = rho(q) E_k(q) lm/m^2, radiance L_k = B_k / pi. A
+cosine-weighted gather over the hemisphere of a point's geometric normal estimates
+
+    E_{k+1}(p) = integral  L_k(q(p, w)) cos(theta) dw  ~=  (1 / K) sum_j B_k(q_j)        [lux]
+
+(the pi of the cosine pdf cancels L = B / pi). q_j is Embree's closest hit of ray j; its
+barycentrics give its lightmap UV, and B_k is read there bilinearly from the hit instance's map.
+Back faces and misses bring nothing. Emissive surfaces (radiance L_e, nits) enter the first gather
+as B_0 += pi L_e. The total is E = E_0 + E_1 + ... + E_N; E_0 (the direct bake) is untouched.
+
+Where it is gathered. Indirect light is smooth, so each bounce is gathered at gather points, one
+per covered texel of a lightmap 1/f the size per axis (``indirect_scale``), and interpolated up to
+every covered full-resolution texel bilinearly in UV; a coarse point serves a texel only when it
+lies on the same surface (maps.TAP_*), and texels that would need a rejected tap (the rim of each
+chart, thin parts) are gathered directly: interpolation only, never extrapolation. Gather points whose rays mostly meet back faces are buried in geometry (the
+bake's inside rule) and serve no texel. B_k maps are full resolution: B_0 from the exact direct
+bake, B_k (k >= 1) from the interpolated E_k, dilated like the lightmaps so bilinear taps at
+chart borders read gutter values.
+
+Determinism: every ray is keyed by (instance, texel, bounce, half) (qmc.py), each point's K rays
+are summed in one fixed order on the device, and batches are cut only between points, so results
+are bit-identical across runs, tile sizes and thread counts.
+
+Memory: rays go in batches of RAY_BATCH (2^20 rays, ~60 MB with their hit records); the radiosity
+atlas holds every instance's full map as float4 (16 bytes a texel: a 4096^2 map is 256 MiB, the
+budget 2 GiB); per instance the surface maps keep ~60 bytes a full-resolution texel while it is
+processed.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import time
+
+import numpy as np
+
+from ..device.limits import RAY_BATCH
+from ..outputs.dilate import dilate
+from ..outputs.report import lux_stats
+from ..scene import materials
+from ..visibility import EmbreeVisibility
+from .maps import build_atlas, gather_points, surface_maps_of, upsample_weights
+from .qmc import check_rays, point_keys, sobol_2d
+
+
+@dataclass
+class _Inst:
+    """One instance during the bounces."""
+
+    fine: object                  # SurfaceMaps
+    pts: object                   # GatherPoints (coarse)
+    texels: np.ndarray            # (m,) covered full-resolution texels (direct coverage > 0)
+    taps: np.ndarray = None       # (m, 4) into pts, -1 none
+    wts: np.ndarray = None        # (m, 4)
+    direct_rows: np.ndarray = None  # rows of texels gathered directly (no tap)
+    usable: np.ndarray = None     # (n,) coarse points that serve texels
+    indirect: np.ndarray = None   # (m, 3) float64 running sum of E_1 .. E_k at texels
+    var: np.ndarray = None        # (m,) sum over bounces of the squared half-difference
+
+
+@dataclass
+class IndirectReport:
+    bounces: list = field(default_factory=list)
+    rays: int = 0
+    gather_points: int = 0
+
+    def as_dict(self) -> dict:
+        return {"bounces": self.bounces, "gather_rays": self.rays, "gather_points": self.gather_points}
+
+
+def _triangle_tables(scene, vis):
+    """(F, 16) float32 triangle records in the tracer's frame, (F,) int32 instance (map) index."""
+    tri = np.zeros((vis.n_triangles, 16), np.float32)
+    owner = np.zeros(vis.n_triangles, np.int32)
+    f = 0
+    rows = []
+    for i, inst in enumerate(scene.instances):
+        t = np.asarray(inst.triangles).astype(np.int64).reshape(-1, 3)
+        if t.size:
+            owner[f:f + t.shape[0]] = i
+            rows.append(inst.uvs.astype(np.float32)[t])
+            f += t.shape[0]
+    p = vis.positions[vis.indices] - vis.centre            # (F, 3, 3) float64, shifted frame
+    v0 = p[:, 0].astype(np.float32)
+    tri[:, 0:3] = v0
+    tri[:, 4:7] = p[:, 1].astype(np.float32) - v0
+    tri[:, 8:11] = p[:, 2].astype(np.float32) - v0
+    if rows:
+        uv = np.concatenate(rows)
+        tri[:, 3], tri[:, 7] = uv[:, 0, 0], uv[:, 0, 1]
+        tri[:, 11:13], tri[:, 13:15] = uv[:, 1], uv[:, 2]
+    return tri, owner
+
+
+def _backend(runner, sobol, lk):
+    if runner is None:
+        from ..device.bounce_twin import BounceTwin
+
+        return BounceTwin(sobol, lk)
+    from ..device.bounce import OpenCLBounce
+
+    return OpenCLBounce(runner, sobol, lk)
+
+
+def gather_indirect(scene, results, settings, vis, runner, eps: float, stages, *, surface_maps=None) -> dict:
+    """Add ``settings.bounces`` bounces to the direct ``results`` (list of InstanceResult, in
+    scene order) in place: ``irradiance`` becomes the total, ``layers`` gets ``direct`` and
+    ``indirect`` (lux), ``stats`` the total's lux figures plus ``indirect_share`` (indirect over
+    total energy) and ``indirect_error_rms_rel`` (RMS standard error of the gathered indirect,
+    from the two independent half-estimates, over its mean). Returns the report's bounce section.
+
+    vis : the bake's EmbreeVisibility, or None (one is built); runner : an OpenCL Runner, or None
+    for the numpy twin; eps : ray-origin offset along the geometric normal, metres."""
+    surface_maps = surface_maps or materials.surface_maps
+    lk = check_rays(settings.indirect_rays)
+    K = 1 << lk
+    f = settings.indirect_scale
+    own_vis = vis is None
+    if own_vis:
+        with stages("bvh_build"):
+            vis = EmbreeVisibility(scene, threads=settings.threads)
+    rep = IndirectReport()
+    backend = _backend(runner, sobol_2d(K // 2), lk)
+    try:
+        with stages("indirect_setup"):
+            insts = []
+            for i, r in enumerate(results):
+                fine = surface_maps_of(scene, i, r.width, r.height, settings, surface_maps)
+                pts = gather_points(scene.instances[i], -(-r.width // f), -(-r.height // f))
+                texels = np.flatnonzero(r.coverage.reshape(-1) > 0)
+                texels = texels[np.isin(texels, fine.idx, assume_unique=True)]
+                insts.append(_Inst(fine, pts, texels, indirect=np.zeros((texels.shape[0], 3)),
+                                   var=np.zeros(texels.shape[0])))
+            tri, owner = _triangle_tables(scene, vis)
+            backend.set_scene(tri, owner, np.zeros((max(len(results), 1), 4), np.int32))
+        shift = vis.centre
+
+        def trace(org, dirs):
+            with stages("gather_trace"):
+                return vis.closest_shifted(org, dirs)
+
+        def run(pos, geo, keys, bounce):
+            out = np.empty((pos.shape[0], 8), np.float32)
+            step = max(1, RAY_BATCH >> lk)
+            for a in range(0, pos.shape[0], step):
+                b = min(pos.shape[0], a + step)
+                out[a:b] = backend.gather(pos[a:b], geo[a:b], keys[a:b], bounce, eps, shift, trace)
+            rep.rays += pos.shape[0] * K
+            return out
+
+        E_prev = [r.irradiance for r in results]          # dilated E_0, lux
+        for k in range(1, settings.bounces + 1):
+            t0 = time.perf_counter()
+            with stages("indirect_maps"):
+                maps = []
+                for i, (r, it) in enumerate(zip(results, insts)):
+                    B = np.zeros((r.height * r.width, 3), np.float32)
+                    idx = it.texels
+                    B[idx] = it.fine.albedo[idx] * E_prev[i].reshape(-1, 3)[idx]
+                    if k == 1 and it.fine.emission is not None:
+                        B[idx] += np.float32(np.pi) * it.fine.emission[idx]
+                    maps.append(dilate(B.reshape(r.height, r.width, 3), r.coverage, max(2, settings.padding)))
+                atlas, info = build_atlas(maps)
+                del maps
+                backend.set_scene(tri, owner, info)
+                backend.set_atlas(atlas)
+                del atlas
+            with stages("gather"):
+                coarse = [run(it.pts.pos, it.pts.geo, point_keys(2 * i, it.pts.pix), k) for i, it in enumerate(insts)]
+            energy = 0.0
+            with stages("upsample"):
+                for i, (r, it) in enumerate(zip(results, insts)):
+                    if k == 1:              # taps fixed once: the bounce-1 vote marks buried points
+                        it.usable = coarse[i][:, 3] <= 0.5
+                        it.taps, it.wts = upsample_weights(it.fine, it.pts, it.usable, it.texels)
+                        it.direct_rows = np.flatnonzero(it.wts.sum(axis=1) == 0)
+                    c = coarse[i].astype(np.float64)
+                    e = np.einsum("mk,mkc->mc", it.wts.astype(np.float64), c[np.maximum(it.taps, 0), :3])
+                    d2 = np.einsum("mk,mk->m", it.wts.astype(np.float64),
+                                   (c[np.maximum(it.taps, 0), 4:7] ** 2).mean(axis=2))
+                    if it.direct_rows.size:
+                        rows = it.direct_rows
+                        row = np.searchsorted(it.fine.idx, it.texels[rows])
+                        g = run(it.fine.pos[row], it.fine.geo[row], point_keys(2 * i + 1, it.texels[rows]), k)
+                        e[rows] = g[:, :3]
+                        d2[rows] = (g[:, 4:7].astype(np.float64) ** 2).mean(axis=1)
+                    it.indirect += e
+                    it.var += d2
+                    img = np.zeros((r.height * r.width, 3), np.float32)
+                    img[it.texels] = e
+                    energy += float((e.mean(axis=1) * it.fine.area[it.texels]).sum())
+                    E_prev[i] = dilate(img.reshape(r.height, r.width, 3), r.coverage, max(2, settings.padding))
+            rep.bounces.append({"bounce": k, "energy_lm": energy, "seconds": time.perf_counter() - t0})
+        rep.gather_points = int(sum(it.pts.pix.shape[0] + it.direct_rows.shape[0] for it in insts))
+        with stages("dilate"):
+            for r, it in zip(results, insts):
+                img = np.zeros((r.height * r.width, 3), np.float32)
+                img[it.texels] = it.indirect
+                ind = dilate(img.reshape(r.height, r.width, 3), r.coverage, settings.padding)
+                direct = r.irradiance
+                r.layers = {**r.layers, "direct": direct, "indirect": ind}
+                r.irradiance = direct + ind
+                area = it.fine.area[it.texels].astype(np.float64)
+                e_ind = it.indirect.mean(axis=1)
+                e_dir = direct.reshape(-1, 3)[it.texels].astype(np.float64).mean(axis=1)
+                tot = float((area * (e_ind + e_dir)).sum())
+                mean_ind = float((area * e_ind).sum() / max(area.sum(), 1e-300))
+                stats = lux_stats(r.irradiance, r.coverage)
+                stats["indirect_share"] = float((area * e_ind).sum() / tot) if tot > 0 else 0.0
+                stats["indirect_error_rms_rel"] = (float(np.sqrt(np.average(it.var, weights=area)) / mean_ind)
+                                                   if mean_ind > 0 and area.sum() > 0 else 0.0)
+                r.stats.update(stats)
+    finally:
+        backend.close()
+        if own_vis:
+            vis.close()
+    return rep.as_dict()

@@ -1,0 +1,195 @@
+/* Bounced light: the gather of one bounce (see ies_bake/indirect/gather.py for the physics).
+ *
+ *     gather_rays        K quasi-Monte Carlo cosine-weighted rays per gather point
+ *     gather_hits        Embree's closest-hit primitive -> barycentrics -> lightmap UV -> bilinear
+ *                        fetch of the radiosity atlas B (lm/m^2); back faces and misses give 0
+ *     gather_accumulate  per gather point: mean over its K rays (the next bounce's irradiance,
+ *                        lux), the half-difference of its two independent halves, back-face share
+ *
+ * Twins: ies_bake/device/bounce_twin.py (tests/test_bounce_kernels.py holds them together).
+ * Layouts: gather points are (3, n) structure-of-arrays floats; rays are point-major,
+ * q = i * K + j, stored (3, n * K) like the shadow rays (embreex reads transposed views). K is a
+ * power of two (lk = log2 K), so the ray -> point split is a shift. Origins and triangle corners
+ * are relative to ``shift`` (the tracer's recentred frame). Float32 throughout, one code path.
+ */
+
+/* lowbias32 (C. Wellons): a 32-bit integer hash with good avalanche; keys the scrambles. */
+inline uint ib_mix32(uint x)
+{
+    x ^= x >> 16;
+    x *= 0x7feb352dU;
+    x ^= x >> 15;
+    x *= 0x846ca68bU;
+    x ^= x >> 16;
+    return x;
+}
+
+/* The ray origin of a gather: the point moved eps metres along its unit geometric normal (the
+ * side every gather ray leaves towards). The ONE place this offset is made on the device;
+ * bounce_twin.gather_origin is its twin. */
+inline float3 ib_gather_origin(float3 p, float3 n, float eps)
+{
+    return p + eps * n;
+}
+
+/* Rays of gather points: ray j of point i takes point (j mod K/2) of the 2-D Sobol' net ``sobol``
+ * (K/2 pairs of uint32), digitally shifted (XOR) by a hash of (key[i], bounce, half) with
+ * half = j / (K/2): the two halves are independently scrambled (0, m, 2)-nets, so their means are
+ * two independent estimates (the error estimate) and each keeps the net's stratification. The
+ * point (u1, u2) maps to the cosine-weighted hemisphere (Malley: r = sqrt(u1), phi = 2 pi u2) in
+ * the tangent frame of Duff et al. 2017 around the geometric normal. */
+kernel void gather_rays(const int n_rays, const int lk, const uint bounce, const float eps,
+                        const float4 shift,
+                        global const float *pos,        /* (3, n) points, metres */
+                        global const float *geo,        /* (3, n) unit geometric normals */
+                        global const uint *key,         /* (n) per-point keys (instance, texel) */
+                        global const uint *sobol,       /* (K/2, 2) */
+                        global float *org,              /* (3, n * K) */
+                        global float *dir)              /* (3, n * K) */
+{
+    int q = get_global_id(0);
+    if (q >= n_rays)
+        return;
+    int n = n_rays >> lk;
+    int i = q >> lk;
+    int j = q & ((1 << lk) - 1);
+    int half_k = 1 << (lk - 1);
+    uint h = (uint)(j >> (lk - 1));
+    int s = j & (half_k - 1);
+    uint seed = ib_mix32(key[i] ^ ib_mix32(2u * bounce + h + 0x9e3779b9U));
+    uint sx = seed;
+    uint sy = ib_mix32(seed ^ 0x68e31da4U);
+    float u1 = (float)((sobol[2 * s] ^ sx) >> 8) * 5.9604644775390625e-8f + 2.98023223876953125e-8f;
+    float u2 = (float)((sobol[2 * s + 1] ^ sy) >> 8) * 5.9604644775390625e-8f + 2.98023223876953125e-8f;
+    float r = sqrt(u1);
+    float phi = 6.283185307179586f * u2;
+    float lx = r * cos(phi);
+    float ly = r * sin(phi);
+    float lz = sqrt(fmax(0.0f, 1.0f - u1));
+    float nx = geo[i], ny = geo[n + i], nz = geo[2 * n + i];
+    float sg = nz >= 0.0f ? 1.0f : -1.0f;
+    float a = -1.0f / (sg + nz);
+    float b = nx * ny * a;
+    float tx = 1.0f + sg * nx * nx * a, ty = sg * b, tz = -sg * nx;
+    float bx = b, by = sg + ny * ny * a, bz = -ny;
+    float3 o = ib_gather_origin((float3)(pos[i], pos[n + i], pos[2 * n + i]), (float3)(nx, ny, nz), eps);
+    org[q] = o.x - shift.x;
+    org[n_rays + q] = o.y - shift.y;
+    org[2 * n_rays + q] = o.z - shift.z;
+    dir[q] = tx * lx + bx * ly + nx * lz;
+    dir[n_rays + q] = ty * lx + by * ly + ny * lz;
+    dir[2 * n_rays + q] = tz * lx + bz * ly + nz * lz;
+}
+
+/* Radiosity seen by each ray. tri (F, 16) per triangle of the concatenated scene mesh:
+ *   [v0.xyz, uv0.u, e1.xyz, uv0.v, e2.xyz, uv1.u, uv1.v, uv2.u, uv2.v, 0]
+ * (v0 relative to shift, e1 = v1 - v0, e2 = v2 - v0, metres; UVs of the lightmap set).
+ * Barycentrics come from Moller-Trumbore on the hit triangle alone; det = e1 . (d x e2) =
+ * -d . (e1 x e2) > 0 exactly when the ray meets the counter-clockwise front face, so det <= 0
+ * (back face, or edge-on) brings nothing. The hit's UV is looked up bilinearly (texel centres at
+ * ((c + 1/2) / W, (r + 1/2) / H), clamped at the map's edges) in the map of the triangle's
+ * instance inside ``atlas`` ((texels, 4) float32: R, G, B radiosity, unused). out (4, n):
+ * R, G, B and 1 for a back-face hit (else 0). */
+kernel void gather_hits(const int n_rays,
+                        global const int *prim,         /* (n) closest hit, -1 = miss */
+                        global const float *org,        /* (3, n) */
+                        global const float *dir,        /* (3, n) */
+                        global const float *tri,        /* (F, 16) */
+                        global const int *tri_map,      /* (F) map index of each triangle */
+                        global const int *maps,         /* (M, 4) offset (texels), W, H, 0 */
+                        global const float *atlas,      /* (texels, 4) */
+                        global float *out)              /* (4, n) */
+{
+    int q = get_global_id(0);
+    if (q >= n_rays)
+        return;
+    int f = prim[q];
+    float cr = 0.0f, cg = 0.0f, cb = 0.0f, back = 0.0f;
+    if (f >= 0) {
+        global const float *t = tri + 16 * f;
+        float dx = dir[q], dy = dir[n_rays + q], dz = dir[2 * n_rays + q];
+        float e1x = t[4], e1y = t[5], e1z = t[6];
+        float e2x = t[8], e2y = t[9], e2z = t[10];
+        float px = dy * e2z - dz * e2y, py = dz * e2x - dx * e2z, pz = dx * e2y - dy * e2x;
+        float det = e1x * px + e1y * py + e1z * pz;
+        if (det > 0.0f) {
+            float inv = 1.0f / det;
+            float sx = org[q] - t[0], sy = org[n_rays + q] - t[1], sz = org[2 * n_rays + q] - t[2];
+            float b1 = (sx * px + sy * py + sz * pz) * inv;
+            float qx = sy * e1z - sz * e1y, qy = sz * e1x - sx * e1z, qz = sx * e1y - sy * e1x;
+            float b2 = (dx * qx + dy * qy + dz * qz) * inv;
+            b1 = clamp(b1, 0.0f, 1.0f);
+            b2 = clamp(b2, 0.0f, 1.0f);
+            float sum = b1 + b2;
+            if (sum > 1.0f) {
+                b1 = b1 / sum;
+                b2 = b2 / sum;
+            }
+            float u = t[3] + b1 * (t[11] - t[3]) + b2 * (t[13] - t[3]);
+            float v = t[7] + b1 * (t[12] - t[7]) + b2 * (t[14] - t[7]);
+            int m = tri_map[f];
+            int off = maps[4 * m], W = maps[4 * m + 1], H = maps[4 * m + 2];
+            float x = clamp(u * (float)W - 0.5f, 0.0f, (float)(W - 1));
+            float y = clamp(v * (float)H - 0.5f, 0.0f, (float)(H - 1));
+            int x0 = (int)x, y0 = (int)y;
+            int x1 = min(x0 + 1, W - 1), y1 = min(y0 + 1, H - 1);
+            float fx = x - (float)x0, fy = y - (float)y0;
+            global const float *a00 = atlas + 4 * (off + y0 * W + x0);
+            global const float *a01 = atlas + 4 * (off + y0 * W + x1);
+            global const float *a10 = atlas + 4 * (off + y1 * W + x0);
+            global const float *a11 = atlas + 4 * (off + y1 * W + x1);
+            float w00 = (1.0f - fx) * (1.0f - fy), w01 = fx * (1.0f - fy);
+            float w10 = (1.0f - fx) * fy, w11 = fx * fy;
+            cr = w00 * a00[0] + w01 * a01[0] + w10 * a10[0] + w11 * a11[0];
+            cg = w00 * a00[1] + w01 * a01[1] + w10 * a10[1] + w11 * a11[1];
+            cb = w00 * a00[2] + w01 * a01[2] + w10 * a10[2] + w11 * a11[2];
+        } else {
+            back = det < 0.0f ? 1.0f : 0.0f;
+        }
+    }
+    out[q] = cr;
+    out[n_rays + q] = cg;
+    out[2 * n_rays + q] = cb;
+    out[3 * n_rays + q] = back;
+}
+
+/* Per gather point i: its K rays q = i * K + j, summed in order j = 0 .. K - 1 (one fixed order,
+ * so results never depend on the batching), each half on its own. For a cosine-weighted ray set
+ * the irradiance is E = (pi / K) sum L = (1 / K) sum B (L = B / pi).
+ * out (n, 8): mean R, G, B (lux), back-face share, (E_a - E_b) / 2 R, G, B, 0. */
+kernel void gather_accumulate(const int n_pts, const int lk,
+                              global const float *hits,   /* (4, n * K) from gather_hits */
+                              global float *out)          /* (n, 8) */
+{
+    int i = get_global_id(0);
+    if (i >= n_pts)
+        return;
+    int K = 1 << lk;
+    int half_k = K >> 1;
+    int n = n_pts * K;
+    float ar = 0.0f, ag = 0.0f, ab = 0.0f, br = 0.0f, bg = 0.0f, bb = 0.0f, back = 0.0f;
+    for (int j = 0; j < half_k; ++j) {
+        int q = i * K + j;
+        ar += hits[q];
+        ag += hits[n + q];
+        ab += hits[2 * n + q];
+        back += hits[3 * n + q];
+    }
+    for (int j = half_k; j < K; ++j) {
+        int q = i * K + j;
+        br += hits[q];
+        bg += hits[n + q];
+        bb += hits[2 * n + q];
+        back += hits[3 * n + q];
+    }
+    float inv_h = 1.0f / (float)half_k;
+    float inv_k = 1.0f / (float)K;
+    out[8 * i] = (ar + br) * inv_k;
+    out[8 * i + 1] = (ag + bg) * inv_k;
+    out[8 * i + 2] = (ab + bb) * inv_k;
+    out[8 * i + 3] = back * inv_k;
+    out[8 * i + 4] = 0.5f * (ar * inv_h - br * inv_h);
+    out[8 * i + 5] = 0.5f * (ag * inv_h - bg * inv_h);
+    out[8 * i + 6] = 0.5f * (ab * inv_h - bb * inv_h);
+    out[8 * i + 7] = 0.0f;
+}
