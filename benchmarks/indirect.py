@@ -1,0 +1,157 @@
+#!/usr/bin/env python
+"""Bounced-light benchmark (a separate entry, printed as JSON; the harness may import ``run``).
+
+    python benchmarks/indirect.py [--quick] [--json OUT.json]
+
+1. gather_vs_embree_ratio: the bake's gather rays/s (rays over the ``gather`` stage: ray
+   generation, tracing, hit lookup and accumulation) over raw embreex closest-hit rays/s on the
+   very same rays (recorded during the timed bake), one contiguous chunk per thread, same threads.
+2. indirect_seconds_to_1pct / _to_half_pct: the 8-light benchmark room (benchmarks/scenes.py) at
+   512^2, bounces 3, albedos floor 0.3, walls 0.7, ceiling 0.8, boxes 0.5; bake wall time of the
+   smallest ``indirect_rays`` whose mean relative error of the total lightmap over covered texels,
+   against a high-ray run of itself (K = 4096; 2048 with --quick), is under 1 % (0.5 %). The room is one mesh, so the
+   albedos are set per sample by a ``surface_maps`` stand-in chosen by position and normal (this
+   file only; with the materials branch the room would carry glTF materials instead).
+Anchor: Blender Cycles 5.0.1 takes ~21 min for 1 % (0.55 / sqrt(spp) at 0.41 s/spp) on 2 cores.
+"""
+from __future__ import annotations
+
+import argparse
+from concurrent.futures import ThreadPoolExecutor
+import importlib.util
+import json
+import os
+from pathlib import Path
+import sys
+import time
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+if str(HERE.parent) not in sys.path:
+    sys.path.insert(0, str(HERE.parent))
+
+from ies_bake import BakeSettings, bake  # noqa: E402
+from ies_bake.scene import materials  # noqa: E402
+from ies_bake.visibility import EmbreeVisibility  # noqa: E402
+
+
+def _scenes():
+    spec = importlib.util.spec_from_file_location("ies_bake_benchmark_scenes", HERE / "scenes.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+scenes = _scenes()
+ALBEDO = {"floor": 0.3, "walls": 0.7, "ceiling": 0.8, "boxes": 0.5}
+
+
+def room_albedo(scene, index, texels, *, default_albedo=0.5, albedo=None):
+    """Per-sample albedo of the benchmark room by surface: floor (y = 0, facing up), ceiling
+    (y = ROOM[1], facing down), walls (on the shell, facing in), boxes (everything else)."""
+    X, Y, Z = scenes.ROOM
+    p, n = texels.positions, texels.geo_normals
+    tol = 1e-3
+    rho = np.full(len(texels), ALBEDO["boxes"], np.float32)
+    wall = ((np.abs(np.abs(p[:, 0]) - X / 2) < tol) & (np.abs(n[:, 0]) > 0.99)) | \
+           ((np.abs(np.abs(p[:, 2]) - Z / 2) < tol) & (np.abs(n[:, 2]) > 0.99))
+    rho[wall] = ALBEDO["walls"]
+    rho[(np.abs(p[:, 1]) < tol) & (n[:, 1] > 0.99)] = ALBEDO["floor"]
+    rho[(np.abs(p[:, 1] - Y) < tol) & (n[:, 1] < -0.99)] = ALBEDO["ceiling"]
+    return np.repeat(rho[:, None], 3, axis=1), np.zeros((len(texels), 3), np.float32)
+
+
+def _bake(scene, K, threads, record=None):
+    s = BakeSettings(resolution=512, samples=2, previews=False, bounces=3, indirect_rays=K, threads=threads)
+    orig = EmbreeVisibility.closest_shifted
+    if record is not None:
+        def rec(self, o, d):
+            prim = orig(self, o, d)
+            if materials.surface_maps is room_albedo and o.shape[0] and record.get("on"):
+                record["rays"].append((np.ascontiguousarray(o), np.ascontiguousarray(d)))
+            return prim
+        EmbreeVisibility.closest_shifted = rec
+    try:
+        t0 = time.perf_counter()
+        res = bake(scene, s)
+        return res, time.perf_counter() - t0
+    finally:
+        EmbreeVisibility.closest_shifted = orig
+
+
+def raw_closest(scene, rays, threads) -> float:
+    """Raw embreex INTERSECT rays/s on ``rays`` [(org, dir)], one contiguous chunk per thread."""
+    vis = EmbreeVisibility(scene, threads=threads)
+    sc = vis._scene          # noqa: SLF001 -- the benchmark measures the bare tracer on purpose
+    o = np.concatenate([r[0] for r in rays])
+    d = np.concatenate([r[1] for r in rays])
+    n = o.shape[0]
+    step = -(-n // threads)
+    parts = [(o[i:i + step], d[i:i + step]) for i in range(0, n, step)]
+    with ThreadPoolExecutor(threads) as pool:
+        list(pool.map(lambda p: sc.run(p[0][:1000], p[1][:1000], query="INTERSECT"), parts))   # warm
+        t0 = time.perf_counter()
+        list(pool.map(lambda p: sc.run(p[0], p[1], query="INTERSECT"), parts))
+        dt = time.perf_counter() - t0
+    vis.close()
+    return n / dt
+
+
+def run(quick: bool = False, threads: int | None = None) -> dict:
+    threads = threads or len(os.sched_getaffinity(0))
+    scene = scenes.benchmark_scene(triangles=60_000, lights=8)
+    saved = materials.surface_maps
+    materials.surface_maps = room_albedo
+    try:
+        out = {"threads": threads, "resolution": 512, "bounces": 3, "albedo": ALBEDO,
+               "indirect_scale": BakeSettings().indirect_scale}
+        ref_k = 2048 if quick else 4096
+        _bake(scene, 64, threads)                           # warm-up (kernel build, caches), untimed
+        ref, ref_s = _bake(scene, ref_k, threads)
+        tot_ref = ref.instances[0].irradiance.mean(axis=2)
+        cov = ref.instances[0].coverage > 0
+        out["reference"] = {"indirect_rays": ref_k, "seconds": ref_s,
+                            "indirect_share": ref.instances[0].stats["indirect_share"]}
+        curve = []
+        for K in ([128, 256, 512, 1024] if quick else [64, 128, 256, 512, 1024, 2048]):
+            rec = {"on": True, "rays": []}
+            res, secs = _bake(scene, K, threads, record=rec if K == 256 else None)
+            tot = res.instances[0].irradiance.mean(axis=2)
+            err = float(np.mean(np.abs(tot[cov] - tot_ref[cov]) / np.maximum(tot_ref[cov], 1e-9)))
+            rep = res.report
+            point = {"indirect_rays": K, "seconds": secs, "mean_rel_error": err,
+                     "error_estimate": res.instances[0].stats["indirect_error_rms_rel"],
+                     "gather_rays": rep["gather_rays"], "gather_seconds": rep["seconds"]["gather"]
+                     + rep["seconds"]["upsample"], "stages": rep["seconds"]}
+            curve.append(point)
+            if K == 256:
+                gather_rate = rep["gather_rays"] / (rep["seconds"]["gather"] + rep["seconds"]["upsample"])
+                raw = raw_closest(scene, rec["rays"], threads)
+                out["gather_rays_per_s"] = gather_rate
+                out["raw_embree_closest_rays_per_s"] = raw
+                out["gather_vs_embree_ratio"] = gather_rate / raw
+        out["curve"] = curve
+        for name, lim in (("indirect_seconds_to_1pct", 0.01), ("indirect_seconds_to_half_pct", 0.005)):
+            ok = [p for p in curve if p["mean_rel_error"] < lim]
+            out[name] = min(p["seconds"] for p in ok) if ok else None
+        return out
+    finally:
+        materials.surface_maps = saved
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="reference K = 2048 and a shorter curve")
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--json", metavar="OUT.json")
+    args = ap.parse_args(argv)
+    res = run(args.quick, args.threads)
+    text = json.dumps(res, indent=2)
+    if args.json:
+        Path(args.json).write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
