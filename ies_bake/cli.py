@@ -25,6 +25,9 @@ from .settings import BakeSettings
 DEMO_TEXEL_DENSITY = 32.0
 #: The demo gathers three bounces of indirect light unless told otherwise.
 DEMO_BOUNCES = 3
+#: ... with 128 rays a gather point (the demo's many small charts make most texels rim texels,
+#: gathered one by one), to stay within a few seconds.
+DEMO_INDIRECT_RAYS = 128
 
 
 def _add_bake_options(p: argparse.ArgumentParser) -> None:
@@ -51,8 +54,9 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
                    help=f"octahedral grid size the IES profiles are resampled to (default {d.profile_resolution})")
     p.add_argument("--bounces", type=int, default=None, metavar="N",
                    help=f"indirect bounces, 0..16 (default {d.bounces}; demo: {DEMO_BOUNCES})")
-    p.add_argument("--indirect-rays", type=int, default=d.indirect_rays, metavar="K",
-                   help=f"rays per gather point, a power of two in 16..4096 (default {d.indirect_rays})")
+    p.add_argument("--indirect-rays", type=int, default=None, metavar="K",
+                   help=f"rays per gather point, a power of two in 16..4096 (default {d.indirect_rays}; "
+                        f"demo: {DEMO_INDIRECT_RAYS})")
     p.add_argument("--indirect-scale", type=int, default=d.indirect_scale, metavar="F",
                    help=f"gather indirect light on a 1/F lightmap per axis, 1..16 (default {d.indirect_scale})")
     p.add_argument("--default-albedo", type=float, default=d.default_albedo, metavar="A",
@@ -63,7 +67,7 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
 
 
 def _settings_from(args, *, default_density: float | None = None, default_bounces: int = 0,
-                   **extra) -> BakeSettings:
+                   default_rays: int | None = None, **extra) -> BakeSettings:
     d = BakeSettings()
     density = args.texel_density
     if density is None:
@@ -75,7 +79,8 @@ def _settings_from(args, *, default_density: float | None = None, default_bounce
         inside_rays=args.inside_rays, shadows=not args.no_shadows, shadow_bias=args.shadow_bias,
         device=args.device, tile_size=args.tile_size, threads=args.threads,
         profile_resolution=args.profile_resolution, half=args.half, previews=not args.no_previews,
-        bounces=default_bounces if args.bounces is None else args.bounces, indirect_rays=args.indirect_rays,
+        bounces=default_bounces if args.bounces is None else args.bounces, indirect_rays=(args.indirect_rays if args.indirect_rays is not None
+                                                      else default_rays or d.indirect_rays),
         indirect_scale=args.indirect_scale, default_albedo=args.default_albedo, albedo=args.albedo,
         **extra,
     )
@@ -151,7 +156,8 @@ def _cmd_demo(args) -> int:
     from .demo import run_demo
 
     report = run_demo(args.output, _settings_from(args, default_density=DEMO_TEXEL_DENSITY,
-                                                    default_bounces=DEMO_BOUNCES))
+                                                    default_bounces=DEMO_BOUNCES,
+                                                    default_rays=DEMO_INDIRECT_RAYS))
     if args.json:
         print(json.dumps(report, indent=2))
     else:

@@ -147,7 +147,7 @@ def run_demo(out_dir, settings=None) -> dict:
     (out / "profiles").mkdir(exist_ok=True)
     for name in DEMO_PROFILES:
         atomic.write_bytes(out / "profiles" / name, (profile_dir() / name).read_bytes())
-    result = bake(scene_path, settings or BakeSettings(bounces=3))
+    result = bake(scene_path, settings or BakeSettings(bounces=3, indirect_rays=128))
     report = write_outputs(result, out, scene_name="demo_room")
     report["outputs"]["profiles"] = str(out / "profiles")
     return report
