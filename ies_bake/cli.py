@@ -25,6 +25,11 @@ from .settings import BakeSettings
 #: The demo room bakes at 32 texels per metre (3 cm texels) unless told otherwise: about 0.6 M
 #: texels, a second or two on 2 cores.
 DEMO_TEXEL_DENSITY = 32.0
+#: The demo gathers three bounces of indirect light unless told otherwise.
+DEMO_BOUNCES = 3
+#: ... with 128 rays a gather point (the demo's many small charts make most texels rim texels,
+#: gathered one by one), to stay within a few seconds.
+DEMO_INDIRECT_RAYS = 128
 
 
 def _add_bake_options(p: argparse.ArgumentParser) -> None:
@@ -53,11 +58,19 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
                    help=f"grey albedo of primitives without a material (default {d.default_albedo:g})")
     p.add_argument("--albedo", type=float, default=None, metavar="A",
                    help="grey albedo for every surface, overriding the materials (default: the materials)")
+    p.add_argument("--bounces", type=int, default=None, metavar="N",
+                   help=f"indirect bounces, 0..16 (default {d.bounces}; demo: {DEMO_BOUNCES})")
+    p.add_argument("--indirect-rays", type=int, default=None, metavar="K",
+                   help=f"rays per gather point, a power of two in 16..4096 (default {d.indirect_rays}; "
+                        f"demo: {DEMO_INDIRECT_RAYS})")
+    p.add_argument("--indirect-scale", type=int, default=d.indirect_scale, metavar="F",
+                   help=f"gather indirect light on a 1/F lightmap per axis, 1..16 (default {d.indirect_scale})")
     p.add_argument("--no-previews", action="store_true", help="do not write PNG previews")
     p.add_argument("--json", action="store_true", help="print report.json to stdout")
 
 
-def _settings_from(args, *, default_density: float | None = None, **extra) -> BakeSettings:
+def _settings_from(args, *, default_density: float | None = None, default_bounces: int = 0,
+                   default_rays: int | None = None, **extra) -> BakeSettings:
     d = BakeSettings()
     density = args.texel_density
     if density is None:
@@ -70,6 +83,9 @@ def _settings_from(args, *, default_density: float | None = None, **extra) -> Ba
         device=args.device, tile_size=args.tile_size, threads=args.threads,
         profile_resolution=args.profile_resolution, half=args.half, previews=not args.no_previews,
         default_albedo=args.default_albedo, albedo=args.albedo,
+        bounces=default_bounces if args.bounces is None else args.bounces, indirect_rays=(args.indirect_rays if args.indirect_rays is not None
+                                                      else default_rays or d.indirect_rays),
+        indirect_scale=args.indirect_scale,
         **extra,
     )
 
@@ -177,7 +193,9 @@ def _cmd_demo(args) -> int:
 
     bar = make_bar()
     try:
-        report = run_demo(args.output, _settings_from(args, default_density=DEMO_TEXEL_DENSITY), progress=bar)
+        report = run_demo(args.output, _settings_from(args, default_density=DEMO_TEXEL_DENSITY,
+                                                         default_bounces=DEMO_BOUNCES,
+                                                         default_rays=DEMO_INDIRECT_RAYS), progress=bar)
     finally:
         if bar is not None:
             bar.close()

@@ -58,6 +58,15 @@ class BakeSettings:
       albedo : float or None
           When given, this grey albedo in [0, 1] for every surface instead of the materials'
           (emission is kept). None uses the materials.
+    Bounced light (Lambertian surfaces; see ies_bake.indirect):
+      bounces : int
+          Indirect bounces N gathered after the direct pass, 0..16; 0 is the direct bake, bit
+          for bit.
+      indirect_rays : int
+          K cosine-weighted quasi-Monte Carlo rays per gather point, a power of two in 16..4096.
+      indirect_scale : int
+          Indirect light is gathered on a lightmap 1/f the size per axis (f = 1..16) and
+          interpolated up to the full map; 1 gathers at every texel.
 
     Output:
       half : bool
@@ -87,6 +96,9 @@ class BakeSettings:
     tile_size: int = 262144
     threads: int | None = None
     profile_resolution: int = 256
+    bounces: int = 0
+    indirect_rays: int = 256
+    indirect_scale: int = 4
     default_albedo: float = 0.5
     albedo: float | None = None
     half: bool = False
@@ -125,6 +137,16 @@ class BakeSettings:
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0.0 <= v <= 1.0):  # NaN fails too
                 bad(name, f"must be a number in [0, 1], got {v!r}")
+        if not (0 <= self.bounces <= 16):
+            bad("bounces", f"must be in 0..16, got {self.bounces}")
+        from .indirect.qmc import check_rays
+
+        try:
+            check_rays(self.indirect_rays)
+        except ValueError as exc:
+            bad("indirect_rays", str(exc))
+        if not (1 <= self.indirect_scale <= 16):
+            bad("indirect_scale", f"must be in 1..16, got {self.indirect_scale}")
         if self.uv_set not in (0, 1):
             bad("uv_set", f"must be 0 or 1, got {self.uv_set}")
 

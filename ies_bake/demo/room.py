@@ -170,7 +170,7 @@ def run_demo(out_dir, settings=None, *, progress=None) -> dict:
     out = check_target(out_dir)            # before the bake: a bad -o fails at once
     with tempfile.TemporaryDirectory(prefix="ies_bake-demo-") as tmp:
         built = build_demo_scene(Path(tmp) / "demo_room.glb")
-        result = bake(built, settings or BakeSettings(), progress=progress)
+        result = bake(built, settings or BakeSettings(bounces=3, indirect_rays=128), progress=progress)
         # the scene and its profiles are part of the set (so `ies-bake ies info` can be tried on
         # them); the report names the scene where it ends up
         extra = {"demo_room.glb": built.read_bytes()}
