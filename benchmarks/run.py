@@ -325,8 +325,8 @@ def _stage_medians(reports: list[dict]) -> dict:
 
 
 class RawEmbree:
-    """The ceiling: bare embreex on the rays the bake traced. The same triangles, recentred the way
-    the bake's EmbreeVisibility does it (so float32 rounding matches); rays converted once,
+    """The ceiling: bare embreex on the rays the bake traced. The same float32 scene-frame
+    triangles as the bake's EmbreeVisibility (so the rounding matches); rays converted once,
     untimed; each trace splits the rays into one contiguous chunk per thread."""
 
     def __init__(self, scene, occluded_calls: list, closest_calls: list):
@@ -335,28 +335,24 @@ class RawEmbree:
         from ies_bake.visibility import scene_triangles
 
         tris = scene_triangles(scene)
-        flat = tris.reshape(-1, 3)
-        centre = 0.5 * (flat.min(axis=0) + flat.max(axis=0))
         self.triangles = int(tris.shape[0])
         self.scene = rtcs.EmbreeScene()
-        TriangleMesh(self.scene, np.ascontiguousarray((tris - centre).astype(np.float32)))
+        TriangleMesh(self.scene, np.ascontiguousarray(tris.astype(np.float32)))
 
-        def origins(calls, shifted=False):
+        def origins(calls):   # the kernels wrote them, float32 in the scene frame
             o = np.concatenate([c[0][0] for c in calls]) if calls else np.zeros((0, 3))
-            if shifted:   # occluded_shifted: the kernel already wrote them relative to the centre
-                return np.ascontiguousarray(o, dtype=np.float32)
-            return np.ascontiguousarray(o.astype(np.float64) - centre, dtype=np.float32)
+            return np.ascontiguousarray(o, dtype=np.float32)
 
         def directions(calls):
             d = np.concatenate([c[0][1] for c in calls]) if calls else np.zeros((0, 3))
             return np.ascontiguousarray(d, dtype=np.float32)
 
-        self.occ = (origins(occluded_calls, shifted=True), directions(occluded_calls),
+        self.occ = (origins(occluded_calls), directions(occluded_calls),
                     np.ascontiguousarray(np.concatenate([c[0][2] for c in occluded_calls]), dtype=np.float32)
                     if occluded_calls else np.zeros(0, np.float32))
         self.occ_expected = (np.concatenate([c[1] for c in occluded_calls]) if occluded_calls
                              else np.zeros(0, bool))
-        self.isect = (origins(closest_calls, shifted=True), directions(closest_calls))
+        self.isect = (origins(closest_calls), directions(closest_calls))
         self.isect_expected = (np.concatenate([c[1] for c in closest_calls]) if closest_calls
                                else np.zeros(0, np.int64))
         z = np.zeros((1, 3), np.float32)   # BVH commit happens on the first query: do it untimed

@@ -40,7 +40,7 @@ from .scene.build import load_scene
 from .scene.model import Scene
 from .settings import BakeSettings
 from .timing import Stages
-from .visibility import EmbreeVisibility, scene_epsilon
+from .visibility import EmbreeVisibility, triangle_magnitudes
 
 
 @dataclass
@@ -89,7 +89,7 @@ class _Run:
     settings: BakeSettings
     backend: object
     vis: object | None
-    eps: float
+    shadow_bias: float          # metres, or 0: each ray's own error bound (visibility.offset_ray_origin)
     lights: int
     tile_limit: int
     stages: Stages
@@ -112,6 +112,8 @@ class _Lightmap:
 
     def __init__(self, index: int, inst, W: int, H: int):
         self.index, self.inst, self.W, self.H = index, inst, W, H
+        # (m,) float32 metres per triangle: the ray offsets' error bound needs each sample's
+        self.magnitudes = triangle_magnitudes(inst.positions, inst.triangles)
         self.img = np.zeros((H * W, 3), np.float32)
         self.cov = np.zeros(H * W, np.float32)
         self.counts = {"samples": 0, "invalid": 0, "overlap": 0}
@@ -142,7 +144,7 @@ def _bake_bands(run: _Run, scene, sizes, bands) -> list:
         with run.stages("tiles"):
             spans = list(tiles(tex.pixel, run.tile_limit))
         for a, b, starts in spans:
-            _bake_tile(run, tex, a, b, starts, current.img, current.cov, current.counts)
+            _bake_tile(run, tex, a, b, starts, current)
         if run.bar is not None:
             run.bar.update((r1 - r0) * current.W)
     if current is not None:
@@ -150,23 +152,22 @@ def _bake_bands(run: _Run, scene, sizes, bands) -> list:
     return results
 
 
-def _bake_tile(run: _Run, tex, a: int, b: int, starts: np.ndarray, img: np.ndarray, cov: np.ndarray,
-               counts: dict) -> None:
+def _bake_tile(run: _Run, tex, a: int, b: int, starts: np.ndarray, lm: _Lightmap) -> None:
     """Samples [a, b) of a band (whole texels, whose first samples are at a + ``starts``): inside
-    test, contribution, cull, shadows, accumulation into ``img`` (H*W, 3) / ``cov`` (H*W,)."""
+    test, contribution, cull, shadows, accumulation into the lightmap ``lm``."""
     settings, stages, backend, vis, totals = run.settings, run.stages, run.backend, run.vis, run.totals
-    L, eps = run.lights, run.eps
+    L, img, cov, counts = run.lights, lm.img, lm.cov, lm.counts
     totals["tiles"] += 1
     pos, nrm, geo = tex.positions[a:b], tex.normals[a:b], tex.geo_normals[a:b]
     pixel, weight = tex.pixel[a:b], tex.weight[a:b]
     k = b - a
     counts["samples"] += k
     with stages("contribution"):
-        backend.load_samples(pos, nrm, geo)
+        backend.load_samples(pos, nrm, geo, lm.magnitudes[tex.triangle[a:b]])
     if settings.inside_rays > 0 and vis is not None:
         with stages("inside"):
             before = vis.rays_traced
-            valid = ~backend.inside(vis, settings.inside_rays, eps, out=run.ray_bufs[:2])
+            valid = ~backend.inside(vis, settings.inside_rays, out=run.ray_bufs[:2])
         totals["inside_rays"] += vis.rays_traced - before
     else:
         valid = np.ones(k, bool)
@@ -184,7 +185,7 @@ def _bake_tile(run: _Run, tex, a: int, b: int, starts: np.ndarray, img: np.ndarr
             # whole blocks, at most RAY_BATCH rays (a block holds far fewer)
             b1 = max(b0 + 1, int(np.searchsorted(ends, done + RAY_BATCH, side="right")))
             with stages("shadow_rays"):
-                codes, org, dirs, tfar = backend.block_rays(b0, b1, eps, out=run.ray_bufs, shift=vis.centre)
+                codes, org, dirs, tfar = backend.block_rays(b0, b1, run.shadow_bias, out=run.ray_bufs)
                 flat = backend.map_contribution()
 
             def zero(s, occluded, codes=codes, flat=flat):
@@ -253,13 +254,9 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
         sizes = [lightmap_size(inst, settings) for inst in scene.instances]
         band_source = bands(scene, sizes, settings, stages, helper)
         first = next(band_source, None)              # rasterised here, while the helper builds the BVH
-        eps = settings.shadow_bias
         if vis_job is not None:
             with stages("bvh_build"):
                 vis = vis_job.result()
-            if eps is None:
-                eps = scene_epsilon(scene)
-        eps = float(eps if eps is not None else 1e-5)
 
         L = pack.count
         S = settings.samples
@@ -270,7 +267,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
                        disable=(None if progress is None else not progress), leave=False)
         except ImportError:  # progress is a nicety; the bake does not depend on it
             bar = None
-        run = _Run(settings, backend, vis, eps, L, max(S * S, min(settings.tile_size, PAIR_BUDGET // max(L, 1))),
+        run = _Run(settings, backend, vis, float(settings.shadow_bias or 0.0), L, max(S * S, min(settings.tile_size, PAIR_BUDGET // max(L, 1))),
                    stages, bar)
         results = _bake_bands(run, scene, sizes, itertools.chain([first] if first else [], band_source))
         kernel_times, reused = {}, False
@@ -287,6 +284,6 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
             backend.close()
         exits.close()
 
-    report = bake_report(scene, settings, pack, results, run.totals, eps, backend, kernel_times, reused,
+    report = bake_report(scene, settings, pack, results, run.totals, settings.shadow_bias, backend, kernel_times, reused,
                          stages, t_start, c_start)
     return BakeResult(scene, settings, results, report)

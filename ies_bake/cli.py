@@ -44,7 +44,7 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-shadows", action="store_true", help="skip Embree occlusion (unshadowed irradiance)")
     p.add_argument("--inside-rays", type=int, default=d.inside_rays, metavar="N",
                    help=f"rays per sample to detect samples buried in geometry; 0 disables (default {d.inside_rays})")
-    p.add_argument("--shadow-bias", type=float, default=None, metavar="M", help="shadow ray offset in metres (default: 1e-4 x scene size)")
+    p.add_argument("--shadow-bias", type=float, default=None, metavar="M", help="fixed shadow-ray offset in metres (default: each ray's own error bound)")
     p.add_argument("--profile-resolution", type=int, default=d.profile_resolution, metavar="R",
                    help=f"octahedral grid size the IES profiles are resampled to (default {d.profile_resolution})")
     p.add_argument("--no-previews", action="store_true", help="do not write PNG previews")

@@ -37,8 +37,10 @@ class BakeSettings:
       shadows : bool
           Trace Embree occlusion rays. False gives unshadowed direct irradiance.
       shadow_bias : float or None
-          Ray origin offset along the geometric normal, metres. None: 1e-4 x scene diagonal
-          (at least 1e-5 m).
+          A fixed shadow-ray origin offset along the geometric normal (and tfar shortening at
+          the light), metres: a user override. None: each ray is offset by its own sample's
+          floating-point error bound (visibility.offset_ray_origin), whatever the scene's size.
+          The inside test always uses the error bound.
 
     Execution (never changes results beyond float rounding documented in tests):
       device : str

@@ -1,21 +1,26 @@
-"""Ray visibility against every instance's world triangles.
+"""Ray visibility against every instance's triangles, in the scene frame.
 
-Two backends with one interface (``occluded``, ``inside``, ``rays_traced``, ``epsilon``):
+Two backends with one interface (``occluded``, ``closest``, ``inside``, ``rays_traced``):
 
 * :class:`EmbreeVisibility` -- embreex (Embree 4). All instances go into ONE Embree geometry
-  (primID = index into the concatenated triangle list), built from float32 vertices recentred on
-  the scene's bounding-box centre so that far-from-origin scenes keep their float32 precision; the
-  same shift is applied to every ray origin. embreex's ``run`` is a serial loop that releases the
-  GIL, so rays are split into chunks traced by a thread pool (every core by default). Results
-  never depend on the thread count or chunking: every ray is independent.
+  (primID = index into the concatenated triangle list), built from the instances' float32
+  scene-frame vertices as they are (``Scene.origin`` already keeps large world coordinates out of
+  float32: see ``scene.model``), so the Embree triangles are exactly the rasterised ones and ray
+  origins written by the kernels need no conversion. embreex's ``run`` is a serial loop that
+  releases the GIL, so rays are split into chunks traced by a thread pool (every core by
+  default). Results never depend on the thread count or chunking: every ray is independent.
 * :class:`BruteForceVisibility` -- Moller-Trumbore in float64 numpy against every triangle,
   chunked; for tests and tiny scenes.
 
-Conventions that bite (checked by tests): embreex's ``OCCLUDED`` query returns 0 for a blocked
-ray and -1 for a clear one; its near distance is fixed at 0, so callers offset ray origins off
-their own surface (:func:`offset_origins`, :func:`scene_epsilon`) and shorten tfar by the same
-epsilon (Embree makes no promise for hits within rounding of tnear or tfar); there is no
-back-face culling.
+Ray origins (checked by tests): embreex's ``OCCLUDED`` query returns 0 for a blocked ray and -1 for
+a clear one, and its near distance is fixed at 0, so every ray starts off its own surface by that
+sample's own floating-point error bound (pbrt-v4's ``OffsetRayOrigin``), never by a scene-wide
+epsilon: :func:`position_error` bounds the error of a float32 sample position and of Embree's
+float32 hit test near it, :func:`offset_ray_origin` moves the origin past that bound along the
+geometric normal on the side the ray leaves and rounds it away from the surface. A shadow ray's
+tfar is shortened by the light's own bound (:func:`end_offset`) so that a light flush on a surface
+is not shadowed by it. The kernels ``shadow_rays`` / ``inside_rays`` (``kernels/irradiance.cl``,
+``offset_ray_origin`` there) apply the same rule. There is no back-face culling.
 """
 from __future__ import annotations
 
@@ -45,33 +50,96 @@ def _chunk(n: int, threads: int) -> int:
     return max(_CHUNK_RAYS, -(-n // (threads * _SPLITS)))
 
 
-def scene_epsilon(scene) -> float:
-    """Ray-origin offset for ``scene``, metres: 1e-4 x bounding-box diagonal, at least 1e-5 m."""
-    lo, hi = scene.bounds()
-    diag = float(np.linalg.norm(np.asarray(hi, np.float64) - np.asarray(lo, np.float64)))
-    if not np.isfinite(diag):
-        diag = 0.0
-    return max(1e-4 * diag, 1e-5)
+#: Relative bound on each coordinate's error in a float32 sample position: the rasteriser
+#: interpolates in float64 (error ~1e-16 relative) and rounds to float32 (half an ulp, 2^-24
+#: relative); 2^-23 doubles that for margin.
+POSITION_ERROR = 2.0 ** -23
+#: Embree's float32 hit test against a triangle, relative to the largest coordinate magnitude of
+#: the triangle's corners and the ray origin (scene frame). Moller-Trumbore (Embree's default)
+#: decides a hit on the sign of T = Ng . (v0 - o): the rounding of v0 - o, of the stored edges
+#: and Ng, and of the dot product put the computed plane within ~8 ulps of |v0 - o| <= 2 sqrt(3)
+#: max|coordinate| of the origin, i.e. ~28 * 2^-24 of the magnitude; 2^-18 (64 ulps) leaves a
+#: factor two (slivers, whose Ng is less exact, take the rest).
+TRACER_ERROR = 2.0 ** -18
 
 
-def offset_origins(positions, geo_normals, directions=None, eps: float = 1e-5) -> np.ndarray:
-    """Ray origins p + eps * n_g, float32 (n, 3), metres, world.
+def triangle_magnitudes(positions, triangles) -> np.ndarray:
+    """Largest coordinate magnitude of each triangle's corners, (m,) float32 metres, scene frame.
 
-    positions : (n, 3) metres, world; geo_normals : (n, 3) unit geometric normals.
-    directions : (n, 3) or None. When given, the normal is flipped per ray to the side the ray
-        leaves towards (dot(d, n_g) >= 0), so a ray never starts behind its own surface.
-    """
-    p = np.asarray(positions, np.float64)
-    n = np.asarray(geo_normals, np.float64)
+    positions : (n, 3) scene-frame metres; triangles : (m, 3) int indices into them."""
+    p = np.abs(np.asarray(positions, np.float32))
+    t = np.asarray(triangles).astype(np.int64).reshape(-1, 3)
+    if t.shape[0] == 0:
+        return np.zeros(0, np.float32)
+    corner = p.max(axis=1)
+    return np.maximum(np.maximum(corner[t[:, 0]], corner[t[:, 1]]), corner[t[:, 2]]).astype(np.float32)
+
+
+def position_error(positions, magnitudes) -> np.ndarray:
+    """Per-coordinate error bound of float32 surface points, (n, 3) float32 metres, scene frame:
+
+        err_c = POSITION_ERROR * |p_c| + TRACER_ERROR * max(m, max_c |p_c|)
+
+    positions : (n, 3) float32 scene-frame metres, points on triangles (texel samples);
+    magnitudes : (n,) float32 metres, :func:`triangle_magnitudes` of each point's triangle. The
+    first term is the point's own rounding (pbrt's pError of an interpolated point), the second
+    Embree's error deciding whether a ray from near the point hits that triangle. Evaluated in
+    float32 in this order, as the kernels' ``position_error`` does."""
+    p = np.abs(np.asarray(positions, np.float32))
+    m = np.maximum(np.asarray(magnitudes, np.float32), p.max(axis=1))
+    return (np.float32(POSITION_ERROR) * p + (np.float32(TRACER_ERROR) * m)[:, None]).astype(np.float32)
+
+
+def end_offset(points) -> np.ndarray:
+    """How much a shadow ray ending at ``points`` (n, 3) float32 scene-frame metres (the lights)
+    is shortened, (n,) float32 metres: the sum of :func:`position_error` of the point taken as
+    its own magnitude. The surface a light may sit on is unknown, so the sum (dot(|n|, err) for
+    the worst normal direction, rounded up) stands for the offset it would get there."""
+    p = np.asarray(points, np.float32)
+    e = position_error(p, np.abs(p).max(axis=1))
+    return (e[:, 0] + e[:, 1] + e[:, 2]).astype(np.float32)
+
+
+def _next_away(x: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """x (float32) moved one ulp towards the sign of ``direction`` where it is non-zero (pbrt's
+    NextFloatUp / NextFloatDown, -0 treated as +0)."""
+    x = np.where(x == 0, np.float32(0.0), x).astype(np.float32)
+    up = np.nextafter(x, np.float32(np.inf))
+    down = np.nextafter(x, np.float32(-np.inf))
+    return np.where(direction > 0, up, np.where(direction < 0, down, x)).astype(np.float32)
+
+
+def offset_distance(err, geo_normals) -> np.ndarray:
+    """dot(|n_g|, err), (n,) float32 metres: how far the true surface through an error box
+    ``err`` (n, 3) can lie from its point along the unit geometric normal ``geo_normals`` (n, 3)."""
+    e = np.asarray(err, np.float32)
+    n = np.abs(np.asarray(geo_normals, np.float32))
+    return (n[:, 0] * e[:, 0] + n[:, 1] * e[:, 1] + n[:, 2] * e[:, 2]).astype(np.float32)
+
+
+def offset_ray_origin(positions, err, geo_normals, directions=None, bias=None) -> np.ndarray:
+    """pbrt-v4's ``OffsetRayOrigin`` in float32: ray origins off their own surface, (n, 3) float32
+    metres, scene frame (the twin of the kernels' ``offset_ray_origin``).
+
+    positions : (n, 3) float32 surface points; err : (n, 3) their :func:`position_error`;
+    geo_normals : (n, 3) unit geometric normals; directions : (n, 3) or None, where the rays go:
+    the offset goes to the side they leave (dot(d, n_g) >= 0 keeps n_g; None: always n_g);
+    bias : None for the error-bounded distance d = dot(|n_g|, err) (:func:`offset_distance`), or a
+    fixed distance in metres (the user's ``--shadow-bias``). o = p + d n_g (flipped), then each
+    coordinate is rounded one ulp further in the offset's direction, so the rounding of the sum can
+    never bring the origin back inside the bound."""
+    p = np.asarray(positions, np.float32)
+    n = np.asarray(geo_normals, np.float32)
     if p.shape != n.shape or p.ndim != 2 or p.shape[1] != 3:
         raise ValueError(f"positions {p.shape} and geo_normals {n.shape} must both be (n, 3)")
+    d = offset_distance(err, n) if bias is None else np.full(p.shape[0], bias, np.float32)
     if directions is not None:
-        d = np.asarray(directions, np.float64)
-        if d.shape != p.shape:
-            raise ValueError(f"directions {d.shape} must match positions {p.shape}")
-        side = np.where(np.einsum("ij,ij->i", d, n) < 0.0, -1.0, 1.0)
-        n = n * side[:, None]
-    return (p + float(eps) * n).astype(np.float32)
+        w = np.asarray(directions, np.float32)
+        if w.shape != p.shape:
+            raise ValueError(f"directions {w.shape} must match positions {p.shape}")
+        d = np.where((n[:, 0] * w[:, 0] + n[:, 1] * w[:, 1] + n[:, 2] * w[:, 2]) < 0, -d, d).astype(np.float32)
+    off = d[:, None] * n
+    return _next_away((p + off).astype(np.float32), off)
 
 
 def hemisphere_directions(n_rays: int) -> np.ndarray:
@@ -186,14 +254,8 @@ class _Visibility:
         gl = np.sqrt(np.einsum("ij,ij->i", g, g))[:, None]
         self.face_normals = np.divide(g, gl, out=np.zeros_like(g), where=gl > 0)   # (F, 3) unit
         self._face_normals32 = self.face_normals.astype(np.float32)
-        if self.n_triangles:
-            used = np.zeros(p.shape[0], bool)                    # the bounds of the triangles' corners
-            used[self.indices.reshape(-1)] = True
-            q = p[used]
-            self.centre = 0.5 * (q.min(axis=0) + q.max(axis=0))
-        else:
-            self.centre = np.zeros(3)
-        self.epsilon = scene_epsilon(scene)
+        # largest scene-frame coordinate magnitude: the error bound of points whose triangle is unknown
+        self.magnitude = float(np.abs(p[np.unique(self.indices)]).max()) if self.n_triangles else 0.0
         if threads is None:
             threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
         self.threads = max(1, int(threads or 1))
@@ -202,24 +264,25 @@ class _Visibility:
 
     @property
     def triangles(self) -> np.ndarray:
-        """(F, 3, 3) float64 world triangles (the :func:`scene_triangles` soup), built on first use."""
+        """(F, 3, 3) float64 scene-frame triangles (the :func:`scene_triangles` soup), built on first use."""
         if self._triangles is None:
             self._triangles = self.positions[self.indices]
         return self._triangles
 
     # -- public interface ---------------------------------------------------------------------
     def occluded(self, origins, directions, tfar) -> np.ndarray:
-        """Shadow rays. origins (n, 3) metres world (already offset off their surface),
+        """Shadow rays. origins (n, 3) metres, scene frame (already offset off their surface),
         directions (n, 3) unit, tfar (n,) metres. Returns (n,) bool, True where any triangle is
         hit at 0 <= t <= tfar."""
         return self._occlusion(origins, directions, tfar, self._occluded_block)
 
     def occluded_shifted(self, origins, directions, tfar, *, each=None) -> np.ndarray:
-        """:meth:`occluded` for origins already given relative to :attr:`centre` (float32, as the
-        shadow-ray kernel writes them). The bake's fast path: no per-ray conversion, and the
-        arrays may be used as scratch by the tracer. ``each(s, occluded)``, if given, runs on the
-        worker thread right after the chunk ``s`` (a slice of the rays) is traced, with that
-        chunk's (m,) bool answers: the bake zeroes the occluded pairs there, in parallel."""
+        """:meth:`occluded` for float32 scene-frame rays as the shadow-ray kernel writes them: the
+        bake's fast path, with no per-ray conversion, and the arrays may be used as scratch by the
+        tracer. ``each(s, occluded)``, if given, runs on the worker thread right after the chunk
+        ``s`` (a slice of the rays) is traced, with that chunk's (m,) bool answers: the bake zeroes
+        the occluded pairs there, in parallel. (The name is older than the scene frame: these
+        origins were once shifted to a tracer-side centre, which the scene origin replaced.)"""
         return self._occlusion(origins, directions, tfar, self._occluded_shifted_block, each)
 
     def _occlusion(self, origins, directions, tfar, block, each=None) -> np.ndarray:
@@ -239,17 +302,17 @@ class _Visibility:
         return out
 
     def _occluded_shifted_block(self, o, d, t, out, s):
-        self._occluded_block(np.asarray(o, np.float64) + self.centre, d, t, out, s)
+        self._occluded_block(o, d, t, out, s)
 
     def _closest_shifted(self, o, d) -> np.ndarray:
-        """Closest-hit triangle per ray for origins relative to :attr:`centre`; (n,) int64."""
+        """Closest-hit triangle per ray for float32 scene-frame rays; (n,) int64."""
         out = np.full(o.shape[0], -1, np.int64)
-        self._closest_block(np.asarray(o, np.float64) + self.centre, d, out, slice(None))
+        self._closest_block(o, d, out, slice(None))
         return out
 
     def closest_shifted(self, origins, directions) -> np.ndarray:
-        """:meth:`closest` for float32 origins relative to :attr:`centre` (as the inside-ray
-        kernel writes them), traced in chunks on the worker threads; (n,) int32."""
+        """:meth:`closest` for float32 scene-frame rays as the inside-ray kernel writes them, traced
+        in chunks on the worker threads; (n,) int32."""
         return self._closest(origins, directions, shifted=True)
 
     def closest(self, origins, directions) -> np.ndarray:
@@ -272,13 +335,17 @@ class _Visibility:
         self.parallel(work, n, _chunk(n, self.threads) if shifted else _CHUNK_RAYS)
         return out
 
-    def inside(self, origins, normals, n_rays: int, *, offset: float | None = None) -> np.ndarray:
+    def inside(self, origins, normals, n_rays: int, *, magnitudes=None,
+               offset: float | None = None) -> np.ndarray:
         """Which samples are buried inside geometry. (n,) bool.
 
-        origins : (n, 3) metres world, sample positions; normals : (n, 3) unit normals of the
-        sample's surface (geometric normals). Each origin is moved ``offset`` metres (default
-        :attr:`epsilon`) along its normal -- harmless if the caller already offset it -- and
-        casts the fixed :func:`hemisphere_directions` set of ``n_rays`` rays around the normal.
+        origins : (n, 3) metres, scene frame, sample positions; normals : (n, 3) unit normals of
+        the sample's surface (geometric normals); magnitudes : (n,) metres, the
+        :func:`triangle_magnitudes` of each sample's triangle (None: the scene's largest, which is
+        conservative). Each origin is moved off its surface along its normal by the inside-test
+        offset, :func:`offset_ray_origin` with the sample's :func:`position_error` (``offset``
+        metres instead when given, e.g. 0 for origins the caller already offset), and casts the
+        fixed :func:`hemisphere_directions` set of ``n_rays`` rays around the normal.
         A ray whose closest hit is a triangle's back face (dot(ray, face normal) > 0) votes
         "inside"; front-face hits and misses vote "outside". Rule: inside iff back-face hits >
         n_rays / 2, a strict majority of all rays. So a texel under a box standing on the floor,
@@ -301,12 +368,15 @@ class _Visibility:
         result = np.zeros(n, dtype=bool)
         if n == 0 or self.n_triangles == 0:
             return result
-        eps = self.epsilon if offset is None else float(offset)
         local = hemisphere_directions(n_rays).astype(np.float32)
         nrm64 = np.asarray(nrm, np.float64)
         nrm64 = nrm64 / np.maximum(np.linalg.norm(nrm64, axis=1, keepdims=True), 1e-30)
-        # per sample once: offset origin in the tracer's recentred frame, float32 like the rays
-        org = (np.asarray(o, np.float64) + eps * nrm64 - self.centre).astype(np.float32)
+        p32 = np.asarray(o, np.float32)
+        if magnitudes is None:
+            magnitudes = np.full(n, self.magnitude, np.float32)
+        # per sample once: the origin off its surface, float32 like the rays
+        org = offset_ray_origin(p32, position_error(p32, magnitudes), nrm64.astype(np.float32),
+                                bias=None if offset is None else float(offset))
         nrm32 = nrm64.astype(np.float32)
         face32 = self._face_normals32
 
@@ -371,8 +441,8 @@ class _Visibility:
 
 
 class EmbreeVisibility(_Visibility):
-    """Embree-backed visibility for a ``scene`` (uses ``scene.instances[*].positions/triangles``
-    and ``scene.bounds()``). threads : worker threads tracing ray chunks (None: every core)."""
+    """Embree-backed visibility for a ``scene`` (uses ``scene.instances[*].positions/triangles``,
+    float32 scene frame). threads : worker threads tracing ray chunks (None: every core)."""
 
     def __init__(self, scene, *, threads: int | None = None):
         super().__init__(scene, threads)
@@ -384,8 +454,8 @@ class EmbreeVisibility(_Visibility):
             # Indexed, with each instance's shared vertices: embreex copies vertices one by one,
             # so a (F, 3, 3) triangle soup costs 3x the vertices (0.1 s at 80k triangles). The
             # index order keeps primID = index into scene_triangles, and the float32 vertices are
-            # the soup's exactly (same float64 shift, same rounding).
-            TriangleMesh(self._scene, np.ascontiguousarray(self.positions - self.centre, dtype=np.float32),
+            # the instances' own scene-frame vertices (float64 holds them exactly).
+            TriangleMesh(self._scene, np.ascontiguousarray(self.positions, dtype=np.float32),
                          np.ascontiguousarray(self.indices, dtype=np.int32))
             # Commit (BVH build) happens lazily on the first query; do it now, outside threads.
             z = np.zeros((1, 3), np.float32)
@@ -393,7 +463,7 @@ class EmbreeVisibility(_Visibility):
                             query="OCCLUDED")
 
     def _origins(self, o):
-        return np.ascontiguousarray(np.asarray(o, np.float64) - self.centre, dtype=np.float32)
+        return np.ascontiguousarray(o, dtype=np.float32)
 
     def _occluded_block(self, o, d, t, out, s):
         res = self._scene.run(self._origins(o), np.ascontiguousarray(d, dtype=np.float32),

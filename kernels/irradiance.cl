@@ -1,6 +1,7 @@
 /* ies_bake irradiance kernels. OpenCL C 1.2, float32 only, one code path for CPUs and GPUs.
  *
- * Frames and units: positions in metres (world), normals unit (world). Per-sample vectors are
+ * Frames and units: positions in metres in the scene frame (world minus the scene's float64
+ * origin, see scene/model.py), normals unit. Per-sample vectors are
  * structure-of-arrays, (3, k) floats (all x, then all y, then all z), so that consecutive
  * work-items load consecutive floats: interleaved (k, 4) rows made the vectorised loop gather,
  * which cost a third of the contribution kernel's time. Per-light records are (L, 4) rows
@@ -12,7 +13,8 @@
  * work-items (samples) of one light touch consecutive addresses and the compaction of non-zero
  * pairs (count_pairs, compact_pairs) yields rays grouped by light (coherent for Embree).
  *
- * Build options (-D): LOCAL_SIZE, the fixed work-group size every launch uses.
+ * Build options (-D): LOCAL_SIZE, the fixed work-group size every launch uses; POSITION_ERROR and
+ * TRACER_ERROR, the relative error bounds of visibility.py (their reasons are given there).
  */
 
 /* Math helpers. Under clang-based compilers (PoCL, and the AMD / Intel / Apple stacks) the
@@ -30,6 +32,64 @@
 #define IB_FMIN(a, b) fmin(a, b)
 #define IB_FMAX(a, b) fmax(a, b)
 #endif
+
+/* ---- Ray origins off their own surface: pbrt-v4's OffsetRayOrigin (src/pbrt/interaction.h).
+ * The one rule every ray-spawning kernel uses (shadow_rays, inside_rays, and gathers of bounced
+ * light); numpy twins: visibility.position_error, offset_ray_origin, end_offset. Scalar arguments
+ * and private out-pointers rather than float3, which keeps PoCL's vectoriser working. */
+
+/* Per-coordinate error bound (metres) of a float32 point p on a triangle whose corners' largest
+ * coordinate magnitude is mag (scene frame): the point's own rounding, POSITION_ERROR * |p_c|, plus
+ * the tracer's hit-test error near it, TRACER_ERROR * max(mag, max_c |p_c|). */
+inline __attribute__((always_inline))
+void position_error(float px, float py, float pz, float mag, float *ex, float *ey, float *ez)
+{
+    float ax = IB_FABS(px), ay = IB_FABS(py), az = IB_FABS(pz);
+    float t = (float)TRACER_ERROR * IB_FMAX(mag, IB_FMAX(ax, IB_FMAX(ay, az)));
+    *ex = (float)POSITION_ERROR * ax + t;
+    *ey = (float)POSITION_ERROR * ay + t;
+    *ez = (float)POSITION_ERROR * az + t;
+}
+
+/* x moved one ulp further in the direction of dir's sign (pbrt's NextFloatUp / NextFloatDown on
+ * the bits, -0 treated as +0); x itself where dir is 0. */
+inline __attribute__((always_inline))
+float next_away(float x, float dir)
+{
+    int b = as_int(x);
+    int away = (b < 0) == (dir < 0.0f) ? b + 1 : b - 1;      /* same sign: the magnitude grows */
+    int zero = dir > 0.0f ? 1 : (int)0x80000001;              /* +-the smallest subnormal */
+    int r = (b & 0x7fffffff) == 0 ? zero : away;
+    return dir != 0.0f ? as_float(r) : x;
+}
+
+/* Origin o = p + d n for a ray leaving the surface on the side ``side`` (>= 0: the side n_g
+ * points to, < 0: the back), with d = dot(|n_g|, err), or ``bias`` metres when bias > 0 (the
+ * user's fixed --shadow-bias); each coordinate is then rounded one ulp further along the offset,
+ * so the rounding of p + d n cannot bring it back inside the error bound. */
+inline __attribute__((always_inline))
+void offset_ray_origin(float px, float py, float pz, float ex, float ey, float ez,
+                       float nx, float ny, float nz, float side, float bias,
+                       float *ox, float *oy, float *oz)
+{
+    float d = IB_FABS(nx) * ex + IB_FABS(ny) * ey + IB_FABS(nz) * ez;
+    d = bias > 0.0f ? bias : d;
+    d = side < 0.0f ? -d : d;
+    float vx = d * nx, vy = d * ny, vz = d * nz;
+    *ox = next_away(px + vx, vx);
+    *oy = next_away(py + vy, vy);
+    *oz = next_away(pz + vz, vz);
+}
+
+/* How much a ray ending at x (a light) is shortened: ``bias`` when > 0, else the sum of x's own
+ * position_error (the surface it may sit on is unknown: the worst normal's dot(|n|, err)). */
+inline __attribute__((always_inline))
+float end_offset(float xx, float xy, float xz, float bias)
+{
+    float ex, ey, ez;
+    position_error(xx, xy, xz, 0.0f, &ex, &ey, &ez);
+    return bias > 0.0f ? bias : ex + ey + ez;
+}
 
 /* Bilinear lookup of an octahedral profile grid for a light-frame direction (wx, wy, wz), any
  * non-zero length. No trigonometry: one L1 normalisation, a fold for the upper hemisphere, four
@@ -104,41 +164,43 @@ kernel void contribution(const int n_samples, const int n_lights,
 }
 
 /* One shadow ray, for light l and sample s, written at index q of (3, n) / (n) outputs.
- * Origin: sample offset by eps along the geometric normal, on the side facing the light (Embree's
- * tnear is 0, so the ray must not start on its own surface). The ray ends eps short of the light,
- * so a light mounted flush on a surface is not shadowed by that surface.
- * Outputs are structure-of-arrays (3, n) floats, which embreex reads as transposed (n, 3) views
- * (it takes any strides); packed (n, 3) rows made every store a scatter. Origins are written
- * relative to ``shift`` (the tracer's recentred frame, which keeps float32 precision in scenes far
- * from the origin) so the tracer needs no per-ray conversion. */
+ * Origin: the sample moved off its surface by offset_ray_origin, on the side of the geometric
+ * normal facing the light (Embree's tnear is 0, so the ray must not start within the error bound
+ * of its own surface). The ray ends end_offset short of the light, so a light mounted flush on a
+ * surface is not shadowed by that surface. Outputs are structure-of-arrays (3, n) floats, which
+ * embreex reads as transposed (n, 3) views (it takes any strides); packed (n, 3) rows made every
+ * store a scatter. Scene frame throughout, so the tracer needs no per-ray conversion. */
 inline __attribute__((always_inline))
-void shadow_ray(int l, int s, int q, int n, int n_samples, float eps, float4 shift,
-                global const float *pos, global const float *geo, global const float *light_pos,
-                global float *org, global float *dir, global float *tfar)
+void shadow_ray(int l, int s, int q, int n, int n_samples, float bias,
+                global const float *pos, global const float *geo, global const float *mag,
+                global const float *light_pos, global float *org, global float *dir, global float *tfar)
 {
     float px = pos[s], py = pos[n_samples + s], pz = pos[2 * n_samples + s];
     float gx = geo[s], gy = geo[n_samples + s], gz = geo[2 * n_samples + s];
     float xx = light_pos[4 * l], xy = light_pos[4 * l + 1], xz = light_pos[4 * l + 2];
-    float side = (gx * (xx - px) + gy * (xy - py) + gz * (xz - pz)) >= 0.0f ? eps : -eps;
-    float ox = px + side * gx, oy = py + side * gy, oz = pz + side * gz;
+    float side = (gx * (xx - px) + gy * (xy - py) + gz * (xz - pz)) >= 0.0f ? 1.0f : -1.0f;
+    float ex, ey, ez, ox, oy, oz;
+    position_error(px, py, pz, mag[s], &ex, &ey, &ez);
+    offset_ray_origin(px, py, pz, ex, ey, ez, gx, gy, gz, side, bias, &ox, &oy, &oz);
     float dx = xx - ox, dy = xy - oy, dz = xz - oz;
     float len = IB_SQRT(dx * dx + dy * dy + dz * dz);
     float inv = 1.0f / len;
-    org[q] = ox - shift.x;
-    org[n + q] = oy - shift.y;
-    org[2 * n + q] = oz - shift.z;
+    org[q] = ox;
+    org[n + q] = oy;
+    org[2 * n + q] = oz;
     dir[q] = dx * inv;
     dir[n + q] = dy * inv;
     dir[2 * n + q] = dz * inv;
-    tfar[q] = IB_FMAX(len - eps, 0.0f);
+    tfar[q] = IB_FMAX(len - end_offset(xx, xy, xz, bias), 0.0f);
 }
 
-/* Shadow rays for a list of pair codes, pair[q] = light * n_samples + sample. */
-kernel void shadow_rays(const int n_pairs, const int n_samples, const float eps,
-                        const float4 shift,             /* subtracted from origins (tracer's frame) */
+/* Shadow rays for a list of pair codes, pair[q] = light * n_samples + sample. bias: the fixed
+ * origin offset in metres (--shadow-bias), or 0 for each sample's own error bound. */
+kernel void shadow_rays(const int n_pairs, const int n_samples, const float bias,
                         global const int *pair,
                         global const float *pos,        /* (3, k) */
                         global const float *geo,        /* (3, k) unit geometric normals */
+                        global const float *mag,        /* (k) triangle corner magnitudes, metres */
                         global const float *light_pos,  /* (L, 4) */
                         global float *org,              /* (3, n) */
                         global float *dir,              /* (3, n) */
@@ -154,7 +216,7 @@ kernel void shadow_rays(const int n_pairs, const int n_samples, const float eps,
     int s = code - l * n_samples;
     l = s < 0 ? l - 1 : (s >= n_samples ? l + 1 : l);
     s = code - l * n_samples;
-    shadow_ray(l, s, q, n_pairs, n_samples, eps, shift, pos, geo, light_pos, org, dir, tfar);
+    shadow_ray(l, s, q, n_pairs, n_samples, bias, pos, geo, mag, light_pos, org, dir, tfar);
 }
 
 /* Culling on the device: the number of positive (light, sample) pairs in each block of ``block``
@@ -236,16 +298,17 @@ kernel void accumulate(const int n_texels, const int n_samples, const int n_ligh
 }
 
 /* Inside-test rays (see visibility.inside for the rule): for listed samples sel[i] and directions
- * j0 .. j0 + m - 1 of the fixed hemisphere set, a ray from the sample offset eps along its unit
- * geometric normal, in the tangent frame of Duff et al. 2017 around that normal (the same frame
- * and direction set as the numpy twin). 2-D range (i, j); rays are stored direction-major,
+ * j0 .. j0 + m - 1 of the fixed hemisphere set, a ray from the sample moved off its surface by
+ * offset_ray_origin (its own error bound, on the side of its unit geometric normal: the inside
+ * offset), in the tangent frame of Duff et al. 2017 around that normal (the same frame and
+ * direction set as the numpy twin). 2-D range (i, j); rays are stored direction-major,
  * q = j * n_sel + i, so consecutive rays share a direction and start at neighbouring samples
- * (coherent for Embree). Origins relative to ``shift``, as for shadow rays. */
-kernel void inside_rays(const int n_sel, const int m, const int n_samples, const int j0, const float eps,
-                        const float4 shift,
+ * (coherent for Embree). Scene frame, as for shadow rays. */
+kernel void inside_rays(const int n_sel, const int m, const int n_samples, const int j0,
                         global const int *sel,          /* (n_sel) sample indices */
                         global const float *pos,        /* (3, k) */
                         global const float *geo,        /* (3, k) unit geometric normals */
+                        global const float *mag,        /* (k) triangle corner magnitudes, metres */
                         global const float *hemi,       /* (n_rays, 4) directions around +Z */
                         global float *org,              /* (3, m * n_sel) */
                         global float *dir)              /* (3, m * n_sel) */
@@ -264,9 +327,13 @@ kernel void inside_rays(const int n_sel, const int m, const int n_samples, const
     float la = hemi[4 * (j0 + j)], lb = hemi[4 * (j0 + j) + 1], lc = hemi[4 * (j0 + j) + 2];
     int q = j * n_sel + i;
     int n = m * n_sel;
-    org[q] = pos[s] + eps * nx - shift.x;
-    org[n + q] = pos[n_samples + s] + eps * ny - shift.y;
-    org[2 * n + q] = pos[2 * n_samples + s] + eps * nz - shift.z;
+    float px = pos[s], py = pos[n_samples + s], pz = pos[2 * n_samples + s];
+    float ex, ey, ez, ox, oy, oz;
+    position_error(px, py, pz, mag[s], &ex, &ey, &ez);
+    offset_ray_origin(px, py, pz, ex, ey, ez, nx, ny, nz, 1.0f, 0.0f, &ox, &oy, &oz);
+    org[q] = ox;
+    org[n + q] = oy;
+    org[2 * n + q] = oz;
     dir[q] = tx * la + bx * lb + nx * lc;
     dir[n + q] = ty * la + by * lb + ny * lc;
     dir[2 * n + q] = tz * la + bz * lb + nz * lc;

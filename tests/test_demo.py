@@ -41,7 +41,7 @@ def _floor_lux_at(result, scene, x, z):
     """Baked floor lux at world (x, z): the floor's UVs are affine in x, z, so invert them."""
     inst = next(i for i in scene.instances if i.name == "floor")
     lm = result.instance("floor")
-    p, uv = inst.positions.astype(np.float64), inst.uvs.astype(np.float64)
+    p, uv = scene.origin + inst.positions.astype(np.float64), inst.uvs.astype(np.float64)   # world
     A = np.c_[p[:, [0, 2]], np.ones(len(p))]
     coef, *_ = np.linalg.lstsq(A, uv, rcond=None)
     u, v = np.array([x, z, 1.0]) @ coef

@@ -12,7 +12,7 @@ from ies_bake.photometry import isotropic_profile
 from ies_bake.device.opencl import PAIR_BLOCK, OpenCLBackend
 from ies_bake.device.pack import pack_lights
 from ies_bake.device.numpy_twin import NumpyBackend
-from ies_bake.visibility import BruteForceVisibility, EmbreeVisibility, scene_epsilon
+from ies_bake.visibility import BruteForceVisibility, EmbreeVisibility
 from test_kernels import DEVICES, _scene
 from test_visibility import box, make_scene, quad
 
@@ -54,18 +54,20 @@ def test_inside_kernels_match_the_numpy_rule(device, n_rays):
     rng = np.random.default_rng(n_rays)
     sc = _inside_scene()
     pos, geo, floor = _inside_samples(rng)
-    eps = scene_epsilon(sc)
+    mag = rng.uniform(0, 5e3, pos.shape[0]).astype(np.float32)     # error bounds up to ~2 cm
     for cls in (EmbreeVisibility, BruteForceVisibility):
         vis = cls(sc)
-        ref = vis.inside(pos, geo, n_rays, offset=eps)
+        ref = vis.inside(pos, geo, n_rays, magnitudes=mag)
         traced_ref = vis.rays_traced
         b = OpenCLBackend(_one_light_pack(), device)
-        b.load_samples(pos, geo[::-1].copy(), geo)     # shading normals that must not be used
+        b.load_samples(pos, geo[::-1].copy(), geo, mag)     # shading normals that must not be used
         # a small ray buffer, so that both passes run in several batches
         out = (np.empty(3 * 700, np.float32), np.empty(3 * 700, np.float32))
-        got = b.inside(vis, n_rays, eps, out=out)
+        got = b.inside(vis, n_rays, out=out)
         assert np.array_equal(got, ref), (cls.__name__, np.flatnonzero(got != ref))
-        assert vis.rays_traced == 2 * traced_ref          # the same rays in both passes
+        # the same rays in both passes, up to the kernel's fused p + d n (an ulp of the origin),
+        # which may flip a grazing first-pass hit without changing any vote's outcome
+        assert abs(vis.rays_traced - 2 * traced_ref) <= 1e-3 * traced_ref
         vis.close()
     # the analytic part of the rule: floor points under the cube are buried; floor points clear of
     # the cube and on the open side of the wall are not (for a proper hemisphere vote)
@@ -86,11 +88,10 @@ def test_numpy_twin_inside_is_the_visibility_rule():
     shading /= np.linalg.norm(shading, axis=1, keepdims=True)
     vis = EmbreeVisibility(sc)
     nb = NumpyBackend(_one_light_pack())
-    nb.load_samples(pos, shading, geo)
-    assert not np.array_equal(vis.inside(pos, shading, 8, offset=scene_epsilon(sc)),
-                              vis.inside(pos, geo, 8, offset=scene_epsilon(sc)))
-    eps = scene_epsilon(sc)
-    assert np.array_equal(nb.inside(vis, 8, eps), vis.inside(pos, geo, 8, offset=eps))
+    mag = np.full(pos.shape[0], 10.0, np.float32)
+    nb.load_samples(pos, shading, geo, mag)
+    assert not np.array_equal(vis.inside(pos, shading, 8, magnitudes=mag), vis.inside(pos, geo, 8, magnitudes=mag))
+    assert np.array_equal(nb.inside(vis, 8), vis.inside(pos, geo, 8, magnitudes=mag))
 
 
 def _host_blocks(contrib):
@@ -120,16 +121,15 @@ def test_device_culling_and_ray_batches_match_a_host_compaction(device, seed):
     assert ends[-1] == codes_all.size
     # batches cut at random block boundaries, built into caller buffers, in pair order
     cuts = np.unique(np.r_[0, rng.choice(np.arange(1, ends.size), 6, replace=False), ends.size])
-    shift = np.array([0.5, -1.0, 2.0])
     bufs = (np.empty(3 * ends[-1], np.float32), np.empty(3 * ends[-1], np.float32),
             np.empty(ends[-1], np.float32), np.empty(ends[-1], np.int32))
     got_codes = []
     for b0, b1 in zip(cuts[:-1], cuts[1:]):
-        codes, o, d, t = cl_b.block_rays(int(b0), int(b1), 1e-3, out=bufs, shift=shift)
+        codes, o, d, t = cl_b.block_rays(int(b0), int(b1), 1e-3, out=bufs)
         first = ends[b0 - 1] if b0 else 0
         assert codes.shape[0] == ends[b1 - 1] - first
         # the same rays as the pair-list kernel builds for those codes
-        o2, d2, t2 = cl_b.shadow_rays(codes.copy(), 1e-3, shift=shift)
+        o2, d2, t2 = cl_b.shadow_rays(codes.copy(), 1e-3)
         assert np.array_equal(o, o2) and np.array_equal(d, d2) and np.array_equal(t, t2)
         got_codes.append(codes.copy())
     assert np.array_equal(np.concatenate(got_codes), codes_all)

@@ -131,7 +131,8 @@ def test_builder_document_structure(tmp_path):
     assert not list(tmp_path.glob(".*tmp"))                        # atomic writes leave no temp files
     s = load_scene(tmp_path / "r.gltf")
     assert [i.name for i in s.instances] == ["Floor", "Strip", "Mixed"] and len(s.lights) == 4
-    np.testing.assert_allclose(s.instances[1].positions, [[1, 2, 3], [1, 3, 3], [0, 2, 3], [0, 3, 3]], atol=1e-6)
+    np.testing.assert_allclose(s.origin + s.instances[1].positions, [[1, 2, 3], [1, 3, 3], [0, 2, 3], [0, 3, 3]],
+                               atol=1e-6)
 
 
 @pytest.mark.parametrize("name, embed", [("r.gltf", False), ("e.gltf", True), ("r.glb", False)])
@@ -302,9 +303,10 @@ def test_builder_matrix_argument_round_trips(tmp_path):
     b = GltfBuilder()
     b.add_node(b.add_mesh(QUAD_P, None, uv1=QUAD_P[:, :2], indices=QUAD_T), matrix=m)
     b.write(tmp_path / "m.gltf")
-    inst = load_scene(tmp_path / "m.gltf").instances[0]
+    s = load_scene(tmp_path / "m.gltf")
+    inst = s.instances[0]
     np.testing.assert_allclose(inst.world_from_node, m, atol=1e-12)
-    np.testing.assert_allclose(inst.positions, QUAD_P @ m[:3, :3].T + m[:3, 3], atol=1e-6)
+    np.testing.assert_allclose(s.origin + inst.positions, QUAD_P @ m[:3, :3].T + m[:3, 3], atol=1e-6)
 
 
 def test_shared_external_resource_copied_once_and_numpy_values(tmp_path):

@@ -2,7 +2,8 @@
 
 Tolerances: the kernels run in float32 with rsqrt/mad; the twin in float64. Contribution values agree
 to 2e-4 relative to the per-light maximum (a few float32 ulps amplified by the 1/r^2 and bilinear
-weights); ray origins/directions to 1e-5 m / 1e-5; accumulated texels to 1e-5 relative.
+weights); ray origins/directions to 1e-5 m / 1e-5 (error-bounded origins to two ulps of the origin
+and of its offset: the kernel may fuse p + d n); accumulated texels to 1e-5 relative.
 """
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from ies_bake.photometry import isotropic_profile, make_profile
 from ies_bake.device.opencl import OpenCLBackend
 from ies_bake.device.pack import pack_lights
 from ies_bake.device.numpy_twin import NumpyBackend
+from ies_bake.visibility import POSITION_ERROR, TRACER_ERROR
 
 CONTRIB_RTOL = 2e-4
 
@@ -111,24 +113,39 @@ def test_shadow_rays_match_numpy_twin(device):
     for b in (cl_b, np_b):
         b.load_samples(pos, nrm, geo)
     pairs = rng.choice(4 * 3000, size=5000, replace=False).astype(np.int32)
-    eps = 1e-3
-    o1, d1, t1 = cl_b.shadow_rays(pairs, eps)
-    o2, d2, t2 = np_b.shadow_rays(pairs, eps)
+    light, sample = pairs // 3000, pairs % 3000
+    x = pack.position[light, :3].astype(np.float64)
+    to_light = np.einsum("ij,ij->i", x - pos[sample], geo[sample])
+    side = np.where(to_light >= 0, 1.0, -1.0)
+    # the fixed shadow bias: origin + (tfar + bias) * dir lands on the light
+    bias = 1e-3
+    o1, d1, t1 = cl_b.shadow_rays(pairs, bias)
+    o2, d2, t2 = np_b.shadow_rays(pairs, bias)
     assert np.allclose(o1, o2, atol=1e-5) and np.allclose(d1, d2, atol=1e-5) and np.allclose(t1, t2, atol=1e-5)
-    shift = np.array([1.5, -2.0, 0.25])
-    o3, d3, t3 = cl_b.shadow_rays(pairs, eps, shift=shift)
-    assert np.allclose(o3 + shift, o1, atol=1e-5) and np.array_equal(d3, d1) and np.array_equal(t3, t1)
-    o4, _, _ = np_b.shadow_rays(pairs, eps, shift=shift)
-    assert np.allclose(o4, o3, atol=1e-5)
-    # independent check of the definition: origin + tfar * dir lands eps short of the light
-    light = pairs // 3000
-    end = o2.astype(np.float64) + (t2.astype(np.float64) + eps)[:, None] * d2
-    assert np.allclose(end, pack.position[light, :3], atol=1e-4)
-    # the origin is offset towards the light's side of the geometric normal
-    sample = pairs % 3000
-    side = np.einsum("ij,ij->i", (o2 - pos[sample]).astype(np.float64), geo[sample])
-    to_light = np.einsum("ij,ij->i", pack.position[light, :3] - pos[sample], geo[sample])
-    assert np.all(np.sign(side) == np.where(to_light >= 0, 1, -1))
+    end = o2.astype(np.float64) + (t2.astype(np.float64) + bias)[:, None] * d2
+    assert np.allclose(end, x, atol=1e-4)
+    moved = np.einsum("ij,ij->i", (o1 - pos[sample]).astype(np.float64), geo[sample]) * side
+    assert np.allclose(moved, bias, rtol=1e-3)                 # bias metres, towards the light's side
+    # the error-bounded offset (bias 0), with triangle magnitudes of up to 1e4 m: kernel and twin
+    # agree to an ulp of the origin, and the origin clears the sample's error box (float64 check)
+    mag = rng.uniform(0, 1e4, 3000).astype(np.float32)
+    for b in (cl_b, np_b):
+        b.load_samples(pos, nrm, geo, mag)
+    o1, d1, t1 = cl_b.shadow_rays(pairs, 0.0)
+    o2, d2, t2 = np_b.shadow_rays(pairs, None)
+    # -cl-mad-enable may fuse p + d n into one rounding: two ulps of the origin and of the offset
+    ulp = np.spacing(np.abs(o2)) + np.spacing(np.abs(o2 - pos[sample]))
+    assert np.all(np.abs(o1 - o2) <= 2 * ulp) and np.allclose(d1, d2, atol=1e-5) and np.allclose(t1, t2, atol=1e-5)
+    ap = np.abs(pos[sample].astype(np.float64))
+    err = POSITION_ERROR * ap + TRACER_ERROR * np.maximum(mag[sample], ap.max(axis=1))[:, None]
+    d = np.einsum("ij,ij->i", np.abs(geo[sample].astype(np.float64)), err)
+    moved = np.einsum("ij,ij->i", (o1 - pos[sample]).astype(np.float64), geo[sample].astype(np.float64)) * side
+    assert np.all(moved >= d * (1 - 1e-5)) and np.all(moved <= 2 * d + 1e-6)
+    # tfar ends the light's own error bound short of it (the sum of its per-axis bounds)
+    ax = np.abs(pack.position[light, :3].astype(np.float64))
+    short = (POSITION_ERROR * ax + TRACER_ERROR * ax.max(axis=1)[:, None]).sum(axis=1)
+    end = o1.astype(np.float64) + (t1.astype(np.float64) + short)[:, None] * d1
+    assert np.allclose(end, x, atol=1e-4)
 
 
 def test_accumulate_matches_numpy_twin(device):
@@ -172,6 +189,6 @@ def test_shadow_rays_split_pair_codes_exactly_at_light_boundaries(device):
     pairs = np.unique(np.concatenate([edges - 1, edges, edges + 1, [0, L * k - 1]])).astype(np.int32)
     o, d, t = b.shadow_rays(pairs, 0.0)
     light, sample = np.divmod(pairs.astype(np.int64), k)
-    assert np.array_equal(o, pos[sample])                       # eps = 0: the origin is the sample
+    assert np.allclose(o, pos[sample], rtol=0, atol=1e-5)     # the sample, offset by its error bound
     end = o.astype(np.float64) + t[:, None].astype(np.float64) * d
     assert np.allclose(end, pack.position[light, :3], atol=1e-4)

@@ -25,6 +25,11 @@ def _write_load(b: GltfBuilder, tmp_path, name="s.gltf", **kw):
     return load_scene(tmp_path / name, **kw)
 
 
+def _world(scene, inst):
+    """An instance's positions in world metres: the scene frame plus the scene's float64 origin."""
+    return scene.origin + inst.positions.astype(np.float64)
+
+
 def _face_normals(inst):
     p = inst.positions.astype(np.float64)
     t = inst.triangles.astype(np.int64)
@@ -36,11 +41,13 @@ def test_nested_rotated_scaled_hierarchy_positions(tmp_path):
     m = b.add_mesh(TRI_P, UP, uv1=TRI_UV, name="tri")
     leaf = b.add_node(m, name="leaf", translation=(0, 1, 0))
     b.add_node(children=[leaf], translation=(1, 0, 0), rotation=(0, 0, S, S), scale=(2, 1, 1))
-    inst = _write_load(b, tmp_path).instances[0]
+    s = _write_load(b, tmp_path)
+    inst = s.instances[0]
     # p -> +(0,1,0) -> scale (2,1,1) -> rotate 90 deg about Z ((x,y) -> (-y,x)) -> +(1,0,0)
     # (0,0,0): (0,1,0) (0,1,0) (-1,0,0) (0,0,0); (1,0,0): (1,1,0) (2,1,0) (-1,2,0) (0,2,0)
     # (0,1,0): (0,2,0) (0,2,0) (-2,0,0) (-1,0,0)
-    np.testing.assert_allclose(inst.positions, [[0, 0, 0], [0, 2, 0], [-1, 0, 0]], atol=1e-6)
+    np.testing.assert_allclose(_world(s, inst), [[0, 0, 0], [0, 2, 0], [-1, 0, 0]], atol=1e-6)
+    np.testing.assert_allclose(s.origin, [-0.5, 1.0, 0.0])        # the centre of the world AABB
     np.testing.assert_allclose(inst.normals, [[0, 0, 1]] * 3, atol=1e-6)   # rotation about Z keeps +Z
     assert inst.positions.dtype == np.float32 and inst.normals.dtype == np.float32
     assert inst.triangles.dtype == np.uint32 and inst.uvs.dtype == np.float32
@@ -53,8 +60,9 @@ def test_matrix_node_column_major(tmp_path):
     m = b.add_mesh(TRI_P, UP, uv1=TRI_UV)
     b.add_node(m)
     b.json["nodes"][0]["matrix"] = [0, 1, 0, 0, -1, 0, 0, 0, 0, 0, 1, 0, 5, 6, 7, 1]   # rot 90 about Z, then +(5,6,7)
-    inst = _write_load(b, tmp_path).instances[0]
-    np.testing.assert_allclose(inst.positions, [[5, 6, 7], [5, 7, 7], [4, 6, 7]], atol=1e-6)
+    s = _write_load(b, tmp_path)
+    inst = s.instances[0]
+    np.testing.assert_allclose(_world(s, inst), [[5, 6, 7], [5, 7, 7], [4, 6, 7]], atol=1e-6)
     np.testing.assert_allclose(inst.world_from_node[:3, 3], [5, 6, 7])
 
 
@@ -123,7 +131,7 @@ def test_points_and_lines_skipped_with_warning_and_primitives_concatenated(tmp_p
     s = _write_load(b, tmp_path)
     assert any(w.startswith("/meshes/0/primitives/1: mode 1 (LINES) skipped") for w in s.warnings)
     inst = s.instances[0]
-    np.testing.assert_allclose(inst.positions, np.vstack([TRI_P, TRI_P + [0, 0, 1]]))
+    np.testing.assert_allclose(_world(s, inst), np.vstack([TRI_P, TRI_P + [0, 0, 1]]))
     np.testing.assert_array_equal(inst.triangles, [[0, 1, 2], [3, 4, 5]])
     np.testing.assert_allclose(inst.uvs, np.vstack([TRI_UV, TRI_UV * 0.5]))
 
@@ -166,10 +174,11 @@ def test_instancing_gives_one_instance_per_node_with_shared_uvs(tmp_path):
     assert [i.name for i in s.instances] == ["Chair", "Chair_1", "node2"]
     assert [i.mesh for i in s.instances] == [0, 0, 0] and [i.node for i in s.instances] == [0, 1, 2]
     for inst, t in zip(s.instances, [(1, 0, 0), (0, 5, 0), (0, 0, 9)]):
-        np.testing.assert_allclose(inst.positions, TRI_P + t)
+        np.testing.assert_allclose(_world(s, inst), TRI_P + t)
         np.testing.assert_array_equal(inst.uvs, TRI_UV)
-    lo, hi = s.bounds()
-    np.testing.assert_allclose(lo, [0, 0, 0]) and np.testing.assert_allclose(hi, [2, 6, 9])
+    lo, hi = s.bounds()                      # scene frame: centred on the world AABB's centre
+    np.testing.assert_allclose(s.origin + lo, [0, 0, 0]) and np.testing.assert_allclose(s.origin + hi, [2, 6, 9])
+    np.testing.assert_allclose(lo, -hi)
 
 
 def test_safe_and_unique_names():
@@ -216,8 +225,9 @@ def test_quantized_positions_normals_uvs_with_node_transform(tmp_path):
         "TEXCOORD_1": b.add_accessor(qu, normalized=True, target=ARRAY_BUFFER)})
     b.add_node(b.add_mesh(primitives=[prim]), scale=(4, 4, 4), translation=(1, 2, 3))
     assert "KHR_mesh_quantization" in b.json["extensionsRequired"]
-    inst = _write_load(b, tmp_path).instances[0]
-    np.testing.assert_allclose(inst.positions, [[1, 2, 3], [5, 2, 3], [1, 6, -1]], atol=1e-6)
+    s = _write_load(b, tmp_path)
+    inst = s.instances[0]
+    np.testing.assert_allclose(_world(s, inst), [[1, 2, 3], [5, 2, 3], [1, 6, -1]], atol=1e-6)
     np.testing.assert_allclose(inst.normals, [[0, 0, 1], [0, 0, 1], [0, -1, 0]], atol=1e-7)
     np.testing.assert_allclose(inst.uvs, [[0, 0], [1, 0], [0, 32768 / 65535]], rtol=1e-7)
 
@@ -228,8 +238,8 @@ def test_quantized_non_normalized_positions(tmp_path):
     prim = b.add_primitive(attributes={"POSITION": b.add_accessor(qp, target=ARRAY_BUFFER, min_max=True)},
                            uv1=TRI_UV)
     b.add_node(b.add_mesh(primitives=[prim]), scale=(0.1, 0.1, 0.1))
-    np.testing.assert_allclose(_write_load(b, tmp_path).instances[0].positions, [[0, 0, 0], [1, 0, 0], [0, 2, 0]],
-                               atol=1e-6)
+    s = _write_load(b, tmp_path)
+    np.testing.assert_allclose(_world(s, s.instances[0]), [[0, 0, 0], [1, 0, 0], [0, 2, 0]], atol=1e-6)
 
 
 def test_interleaved_and_sparse_vertex_data(tmp_path):
@@ -239,9 +249,10 @@ def test_interleaved_and_sparse_vertex_data(tmp_path):
                         sparse=(np.array([2]), np.array([[0, 3, 0]], np.float32)))
     b.add_node(b.add_mesh(primitives=[b.add_primitive(attributes={"POSITION": pa, "NORMAL": na, "TEXCOORD_1": ua}),
                                       b.add_primitive(attributes={"POSITION": sp, "NORMAL": na, "TEXCOORD_1": ua})]))
-    inst = _write_load(b, tmp_path).instances[0]
+    s = _write_load(b, tmp_path)
+    inst = s.instances[0]
     exp = np.vstack([TRI_P, [[0, 0, 0], [1, 0, 0], [0, 3, 0]]])
-    np.testing.assert_allclose(inst.positions, exp)
+    np.testing.assert_allclose(_world(s, inst), exp)
     np.testing.assert_allclose(inst.uvs, np.vstack([TRI_UV, TRI_UV]))
 
 
@@ -253,8 +264,8 @@ def test_morph_target_default_weights(tmp_path):
     b.add_node(m)
     b.add_node(m, weights=[2.0])
     s = _write_load(b, tmp_path)
-    np.testing.assert_allclose(s.instances[0].positions[:, 2], 0.5)
-    np.testing.assert_allclose(s.instances[1].positions[:, 2], 2.0)
+    np.testing.assert_allclose(_world(s, s.instances[0])[:, 2], 0.5)
+    np.testing.assert_allclose(_world(s, s.instances[1])[:, 2], 2.0)
 
 
 def test_singular_node_is_skipped_with_warning(tmp_path):

@@ -47,7 +47,7 @@ def test_light_position_and_frame_ignore_scale(tmp_path):
     b.add_node(children=[lamp], translation=(1, 2, 3), scale=(5, 5, 5))
     s = _load(b, tmp_path)
     (light,) = s.lights
-    np.testing.assert_allclose(light.position, [1, 2, 8])                       # (0,0,1)*5 + (1,2,3)
+    np.testing.assert_allclose(s.origin + light.position, [1, 2, 8])                       # (0,0,1)*5 + (1,2,3)
     np.testing.assert_allclose(light.world_from_light, _rot_x(90), atol=1e-12)
     np.testing.assert_allclose(light.world_from_light @ [0, 0, -1], [0, 1, 0], atol=1e-12)   # aim
     assert light.index == 0 and light.node == lamp and light.multiplier == 1.0
@@ -172,7 +172,7 @@ def test_punctual_point_color_fold_range_and_directional(tmp_path):
     bulb = s.lights[0]
     assert bulb.index == -1 and bulb.multiplier == 2.0
     np.testing.assert_array_equal(bulb.color, [1.0, 0.5, 0.25])
-    np.testing.assert_allclose(bulb.position, [1, 2, 3])
+    np.testing.assert_allclose(s.origin + bulb.position, [1, 2, 3])
     np.testing.assert_allclose(bulb.profile.intensity(np.random.default_rng(0).normal(size=(50, 3))), 40.0)
     assert bulb.profile_key == s.lights[1].profile_key == 0 and len(s.profiles) == 1
     assert "/extensions/KHR_lights_punctual/lights/0/range: ignored" in s.warnings[0]

@@ -105,7 +105,7 @@ def test_generated_uvs_split_vertices_and_are_shared_by_instances(tmp_path):
     assert a.uvs.min() >= 0 and a.uvs.max() <= 1
     # face order and corners preserved: the world triangles are the box's triangles
     tri_world = np.vstack([BOX_P[BOX_T[:6]], BOX_P[BOX_T[6:]]]) + [5, 0, 0]
-    np.testing.assert_allclose(a.positions[a.triangles.astype(int)], tri_world, atol=1e-6)
+    np.testing.assert_allclose(s.origin + a.positions[a.triangles.astype(int)], tri_world, atol=1e-6)
     # mirrored instance: same UV layout, winding reversed
     np.testing.assert_array_equal(b.triangles, a.triangles[:, [0, 2, 1]])
     # charts do not overlap and every triangle has UV area

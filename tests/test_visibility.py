@@ -6,8 +6,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ies_bake.visibility import (BruteForceVisibility, EmbreeVisibility, hemisphere_directions,
-                                 offset_origins, scene_epsilon, scene_triangles)
+from ies_bake.visibility import (POSITION_ERROR, TRACER_ERROR, BruteForceVisibility, EmbreeVisibility,
+                                 end_offset, hemisphere_directions, offset_ray_origin, position_error,
+                                 scene_triangles, triangle_magnitudes)
 
 BACKENDS = [EmbreeVisibility, BruteForceVisibility]
 
@@ -125,34 +126,71 @@ def test_thread_count_does_not_change_results():
     assert one.rays_traced == four.rays_traced == n + 100_000
 
 
-@pytest.mark.parametrize("cls", BACKENDS)
-def test_far_from_origin_scene_keeps_precision(cls):
-    # Near 1e5 m float32 steps are 1/128 m; geometry and rays on that grid, a few steps apart,
-    # must behave exactly as the same scene at the origin (the recentring shift is applied to
-    # the Embree vertices and to every query origin alike).
-    step = 1.0 / 128
-    for base in (np.array([1e5, -1e5, 65536.0]), np.zeros(3)):
-        p, t = quad(base + [4 * step, -0.5, -0.5], [0, 1, 0], [0, 0, 1])
-        q, u = quad(base + [-0.5, -0.5, -0.5], [0, 0, 1], [0, 1, 0])    # far wall for scale
-        vis = cls(make_scene((p, t), (q, u)))
-        o = np.repeat(base[None], 3, axis=0) + [step, 0.0, 0.0]
-        d = np.array([[1, 0, 0], [1, 0, 0], [-1, 0, 0]], np.float32)
-        res = vis.occluded(o.astype(np.float32), d, np.array([2.5 * step, 3.5 * step, 0.4], np.float32))
-        assert res.tolist() == [False, True, False]
-
-
-def test_scene_epsilon_and_offset_origins():
-    s = make_scene(quad([0, 0, 0], [3, 0, 0], [0, 4, 0]))
-    assert scene_epsilon(s) == pytest.approx(5e-4)
-    tiny = make_scene(quad([0, 0, 0], [1e-3, 0, 0], [0, 1e-3, 0]))
-    assert scene_epsilon(tiny) == 1e-5
-    p = np.array([[0, 0, 0], [1, 1, 1]], np.float32)
-    n = np.array([[0, 0, 1], [0, 0, 1]], np.float32)
-    assert np.allclose(offset_origins(p, n, None, 0.1), [[0, 0, 0.1], [1, 1, 1.1]])
-    d = np.array([[0, 0, -1], [1, 0, 0.2]], np.float32)
-    o = offset_origins(p, n, d, 0.1)
+def test_offset_ray_origin_clears_the_error_box_on_the_side_the_ray_leaves():
+    """pbrt's OffsetRayOrigin, checked in float64: d = dot(|n|, err); the origin lies at least d
+    off the surface (whatever the rounding: every coordinate is pushed one ulp further), on the
+    side of the direction, and the error bound grows with the coordinates, not a scene size."""
+    rng = np.random.default_rng(4)
+    n_pts = 4000
+    scale = np.repeat([1.0, 1e3, 1e5], n_pts // 3 + 1)[:n_pts, None]
+    p = (rng.uniform(-1, 1, (n_pts, 3)) * scale).astype(np.float32)
+    mag = (np.abs(p).max(axis=1) * rng.uniform(1, 3, n_pts)).astype(np.float32)
+    nrm = rng.normal(size=(n_pts, 3))
+    nrm = (nrm / np.linalg.norm(nrm, axis=1, keepdims=True)).astype(np.float32)
+    w = rng.normal(size=(n_pts, 3)).astype(np.float32)
+    err = position_error(p, mag)
+    ap = np.abs(p.astype(np.float64))
+    expect = POSITION_ERROR * ap + TRACER_ERROR * np.maximum(mag, ap.max(axis=1))[:, None]
+    np.testing.assert_allclose(err, expect, rtol=1e-6)
+    o = offset_ray_origin(p, err, nrm, w)
     assert o.dtype == np.float32
-    assert np.allclose(o, [[0, 0, -0.1], [1, 1, 1.1]])
+    d = np.einsum("ij,ij->i", np.abs(nrm.astype(np.float64)), err.astype(np.float64))
+    side = np.where(np.einsum("ij,ij->i", nrm, w) < 0, -1.0, 1.0)
+    moved = np.einsum("ij,ij->i", o.astype(np.float64) - p, nrm.astype(np.float64)) * side
+    assert np.all(moved >= d * (1 - 1e-6))                   # outside the error box's slab
+    assert np.all(moved <= 4 * d + 4 * np.spacing(np.abs(o)).max(axis=1))   # and not much further
+    # one ulp further than the rounded sum, coordinate by coordinate (-0 counts as +0)
+    plain = p + (d * side).astype(np.float32)[:, None] * nrm
+    off = np.sign((d * side)[:, None] * nrm)
+    np.testing.assert_array_equal(o, np.where(off > 0, np.nextafter(plain, np.float32(np.inf)),
+                                              np.where(off < 0, np.nextafter(plain, np.float32(-np.inf)), plain)))
+    # a fixed bias replaces d; no direction means the normal's side
+    o2 = offset_ray_origin(p[:2], err[:2], nrm[:2], bias=0.25)
+    np.testing.assert_allclose(np.einsum("ij,ij->i", o2 - p[:2], nrm[:2]), 0.25, rtol=1e-4, atol=1e-5)
+    # the shadow rays' far end: the light's own bound summed over the axes
+    x = np.float32([[1e5, 2.0, -3.0]])
+    e = position_error(x, [1e5])
+    assert end_offset(x)[0] == np.float32(e.sum())
+    assert end_offset(x)[0] == pytest.approx(3 * TRACER_ERROR * 1e5 + POSITION_ERROR * (1e5 + 5), rel=1e-6)
+    assert triangle_magnitudes(np.float32([[0, 0, 0], [5, -7, 1], [0, 2, 0], [-9, 0, 0]]),
+                               [[0, 1, 2], [0, 2, 3]]).tolist() == [7.0, 9.0]
+
+
+@pytest.mark.parametrize("base", [0.0, 1e3, 3e4])
+def test_error_bounded_origins_never_hit_their_own_triangle(base):
+    """Rays leaving random triangles (scene-frame coordinates up to base + 100 m) from random points
+    on them, offset by the error bound, in every direction of the outgoing hemisphere: Embree
+    never reports the own triangle as the closest hit. The same rays from
+    the bare float32 points do hit it, so the offset is what keeps them clear."""
+    rng = np.random.default_rng(int(base) + 1)
+    m = 300
+    corners = base + rng.uniform(-100, 100, (m, 3, 3))
+    tris = [(c, np.array([[0, 1, 2]])) for c in corners]
+    vis = EmbreeVisibility(make_scene(*tris))
+    v = vis.positions[vis.indices]                                   # (m, 3, 3) float32 exactly
+    reps = 200
+    b = rng.dirichlet(np.ones(3), (m, reps))
+    p = np.einsum("trk,tkc->trc", b, v).reshape(-1, 3).astype(np.float32)
+    tri = np.repeat(np.arange(m), reps)
+    n = np.repeat(vis.face_normals, reps, axis=0)
+    w = rng.normal(size=p.shape)
+    w *= np.where(np.einsum("ij,ij->i", w, n) < 0, -1.0, 1.0)[:, None]
+    w = (w / np.linalg.norm(w, axis=1, keepdims=True)).astype(np.float32)
+    mag = triangle_magnitudes(vis.positions, vis.indices)[tri]
+    o = offset_ray_origin(p, position_error(p, mag), n.astype(np.float32), w)
+    assert not np.any(vis.closest(o, w) == tri)
+    assert np.sum(vis.closest(p, w) == tri) > 0.01 * p.shape[0]      # unoffset: self-hits
+    vis.close()
 
 
 def test_rejects_mismatched_lengths():
@@ -215,7 +253,9 @@ def test_inside_closed_box(cls):
     c = tri.mean(axis=1)
     fn = vis.face_normals
     assert not vis.inside(c, fn, 16).any()
-    assert not vis.inside(offset_origins(c, fn, None, 1e-3), fn, 16, offset=0.0).any()
+    c32, fn32 = c.astype(np.float32), fn.astype(np.float32)
+    assert not vis.inside(offset_ray_origin(c32, position_error(c32, np.zeros(len(c))), fn32, bias=1e-3),
+                          fn, 16, offset=0.0).any()
     # the same points with the normal pointing into the box are buried
     assert vis.inside(c, -fn, 16).all()
     # a room (faces pointing inward): its interior is not buried
@@ -261,7 +301,7 @@ def test_inside_empty_scene_and_no_triangles():
 
 @pytest.mark.parametrize("cls", BACKENDS)
 def test_occluded_shifted_equals_occluded(cls):
-    """The bake's fast path takes origins relative to the tracer's centre; same answers."""
+    """The bake's fast path takes the kernels' float32 scene-frame rays in place; same answers."""
     v, t = box([2.0, 1.0, -1.0], [3.0, 2.5, 0.5])
     floor = quad([-5, -5, 0], [10, 0, 0], [0, 10, 0])
     vis = cls(make_scene((v, t), floor))
@@ -273,10 +313,9 @@ def test_occluded_shifted_equals_occluded(cls):
     d = (d / dist[:, None]).astype(np.float32)
     tfar = (dist * 0.999).astype(np.float32)
     ref = vis.occluded(o, d, tfar)
-    shifted = (o.astype(np.float64) - vis.centre).astype(np.float32)
-    got = vis.occluded_shifted(shifted, d, tfar.copy())
+    got = vis.occluded_shifted(o.copy(), d.copy(), tfar.copy())
     assert 0.05 < ref.mean() < 0.95
-    assert (got != ref).sum() <= 2          # float32 rounding of the shift may flip a grazing ray
+    assert np.array_equal(got, ref)
 
 
 def test_occluded_shifted_hands_every_chunk_to_each_once():
@@ -289,7 +328,7 @@ def test_occluded_shifted_hands_every_chunk_to_each_once():
     rng = np.random.default_rng(2)
     n = 3 * _CHUNK_RAYS + 17
     world = rng.uniform([-4, -4, 2.0], [4, 4, 3], (n, 3))
-    o = (world - vis.centre).astype(np.float32)
+    o = world.astype(np.float32)
     d = np.tile(np.float32([0, 0, -1]), (n, 1))
     tfar = (world[:, 2] - 0.1).astype(np.float32)           # stop above the floor
     seen = np.zeros(n, np.int64)

@@ -5,7 +5,8 @@ written independently of the kernel source, from the same definitions:
 
     contribution[l, s] = I_l(light_from_world_l (p_s - x_l)/r) * max(0, n_s . d) / r^2  (0 if not valid)
     cull / block_rays: the positive pairs in light-major order, counted per PAIR_BLOCK block
-    shadow ray: o = p + eps * sign(n_g . (x - p)) n_g, direction (x - o)/|x - o|, tfar = |x - o| - eps
+    shadow ray: o = visibility.offset_ray_origin(p, position_error(p, mag), n_g, x - p, bias),
+                direction (x - o)/|x - o|, tfar = |x - o| - (bias or visibility.end_offset(x))
     accumulate[t] = sum over valid s in t of sum_l contrib[l, s] * rgb_l, divided by the valid count;
                     coverage = sum of the valid samples' weights
 """
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..visibility import end_offset, offset_ray_origin, position_error
 from .limits import PAIR_BLOCK
 from .pack import out_view
 
@@ -30,11 +32,14 @@ class NumpyBackend:
     def description(self) -> dict:
         return {"backend": "numpy", "numpy": np.__version__}
 
-    def load_samples(self, positions, normals, geo_normals) -> None:
-        self._pos = np.asarray(positions, np.float64)
+    def load_samples(self, positions, normals, geo_normals, magnitudes=None) -> None:
+        self._pos32 = np.asarray(positions, np.float32)
+        self._geo32 = np.asarray(geo_normals, np.float32)
+        self._pos = self._pos32.astype(np.float64)
         self._nrm = np.asarray(normals, np.float64)
-        self._geo = np.asarray(geo_normals, np.float64)
+        self._geo = self._geo32.astype(np.float64)
         self._k = self._pos.shape[0]
+        self._mag = np.zeros(self._k, np.float32) if magnitudes is None else np.asarray(magnitudes, np.float32)
 
     def contribution(self, out=None, valid=None, *, host=True) -> np.ndarray:
         pack, p, n = self.pack, self._pos, self._nrm
@@ -67,11 +72,11 @@ class NumpyBackend:
         self._ends = np.cumsum(pos.reshape(nb, PAIR_BLOCK).sum(axis=1))
         return self._ends
 
-    def block_rays(self, b0, b1, eps, out=None, shift=None):
+    def block_rays(self, b0, b1, bias=0.0, out=None):
         flat = self._c.reshape(-1)
         p0, p1 = b0 * PAIR_BLOCK, min(b1 * PAIR_BLOCK, flat.shape[0])
         codes = (np.flatnonzero(flat[p0:p1] > 0) + p0).astype(np.int32)
-        org, dirs, tfar = self.shadow_rays(codes, eps, shift=shift)
+        org, dirs, tfar = self.shadow_rays(codes, bias)
         if out is None:
             return codes, org, dirs, tfar
         n = codes.shape[0]
@@ -89,20 +94,19 @@ class NumpyBackend:
         return self._c.reshape(-1)
 
 
-    def shadow_rays(self, pairs, eps, out=None, shift=None):
+    def shadow_rays(self, pairs, bias=0.0, out=None):
         pairs = np.asarray(pairs, np.int64)
         light, sample = np.divmod(pairs, self._k)
-        p = self._pos[sample]
-        ng = self._geo[sample]
-        x = self.pack.position[light, :3].astype(np.float64)
-        side = np.where(np.einsum("ij,ij->i", ng, x - p) >= 0, eps, -eps)
-        o = p + side[:, None] * ng
-        d = x - o
+        p = self._pos32[sample]
+        x = self.pack.position[light, :3]                   # float32, scene frame
+        fixed = float(bias) if bias else None
+        o = offset_ray_origin(p, position_error(p, self._mag[sample]), self._geo32[sample],
+                              (x - p).astype(np.float32), bias=fixed)
+        d = x.astype(np.float64) - o
         length = np.linalg.norm(d, axis=1)
         u = d / np.where(length > 0, length, 1.0)[:, None]
-        if shift is not None:
-            o = o.astype(np.float32) - np.asarray(shift, np.float32)
-        rays = (o.astype(np.float32), u.astype(np.float32), np.maximum(length - eps, 0.0).astype(np.float32))
+        short = end_offset(x).astype(np.float64) if fixed is None else fixed
+        rays = (o, u.astype(np.float32), np.maximum(length - short, 0.0).astype(np.float32))
         if out is None:
             return rays
         views = tuple(out_view(buf, r.shape) for buf, r in zip(out, rays))
@@ -110,9 +114,9 @@ class NumpyBackend:
             v[...] = r
         return views
 
-    def inside(self, vis, n_rays, eps, out=None):
+    def inside(self, vis, n_rays, out=None):
         """Buried loaded samples, (k,) bool: ``vis.inside`` itself (the rule's definition)."""
-        return vis.inside(self._pos, self._geo, n_rays, offset=eps)
+        return vis.inside(self._pos32, self._geo32, n_rays, magnitudes=self._mag)
 
     def accumulate(self, start, valid, contrib=None, weight=None):
         contrib = self._c if contrib is None else contrib

@@ -52,11 +52,19 @@ class OpenCLBackend:
     def description(self) -> dict:
         return {"backend": "opencl", **self.runner.description}
 
-    def load_samples(self, positions: np.ndarray, normals: np.ndarray, geo_normals: np.ndarray) -> None:
-        """positions, normals, geo_normals : (k, 3) float32, metres / unit, world."""
+    def load_samples(self, positions: np.ndarray, normals: np.ndarray, geo_normals: np.ndarray,
+                     magnitudes: np.ndarray | None = None) -> None:
+        """positions, normals, geo_normals : (k, 3) float32, metres / unit, scene frame;
+        magnitudes : (k,) float32 metres, the largest coordinate magnitude of each sample's
+        triangle corners (visibility.triangle_magnitudes), which the ray offsets' error bound
+        needs; None: zeros, i.e. triangles no larger than their samples' own coordinates."""
         self._k = k = int(positions.shape[0])
         self._pos, self._nrm, self._geo = (self._samples_soa(name, a, k) for name, a in
                                            (("pos", positions), ("nrm", normals), ("geo", geo_normals)))
+        mag = np.zeros(k, np.float32) if magnitudes is None else np.asarray(magnitudes, np.float32)
+        if mag.shape != (k,):
+            raise ValueError(f"magnitudes must be ({k},), got {mag.shape}")
+        self._mag = self.runner.upload("samples_mag", mag)
 
     def _samples_soa(self, name: str, a: np.ndarray, k: int):
         """A device buffer holding ``a`` (k, 3) as (3, k) float32: host memory the kernels read in
@@ -144,10 +152,10 @@ class OpenCLBackend:
         self._ends = ends
         return ends
 
-    def block_rays(self, b0: int, b1: int, eps: float, out=None, shift=None):
+    def block_rays(self, b0: int, b1: int, bias: float = 0.0, out=None):
         """Shadow rays of the positive pairs in blocks [b0, b1) (after :meth:`cull`), in pair order.
         Returns (codes (n,) int32 pair indices light * k + sample, origins (n, 3), unit directions
-        (n, 3), tfar (n,)) as :meth:`shadow_rays` builds them. ``out``: optional (origins,
+        (n, 3), tfar (n,)) as :meth:`shadow_rays` builds them (``bias`` as there). ``out``: optional (origins,
         directions, tfar, codes) arrays with room for n rays, filled and returned as views
         (default: the runner's own ray arrays). The views are valid until the next kernel call."""
         r, k = self.runner, self._k
@@ -163,13 +171,10 @@ class OpenCLBackend:
             out = (r.host_array("ray_org", 3 * n, np.float32), r.host_array("ray_dir", 3 * n, np.float32),
                    r.host_array("ray_tfar", n, np.float32), r.host_array("ray_code", n, np.int32))
         bufs = [self._host_buffer(a) for a in out]
-        sh = np.zeros(4, np.float32)
-        if shift is not None:
-            sh[:3] = shift
         r.launch("compact_pairs", b1 - b0, np.int32(b0), np.int32(b1 - b0), np.int32(PAIR_BLOCK),
                  np.int32(k * self.pack.count), np.int32(first), self._cbuf, self._base, bufs[3])
-        r.launch("shadow_rays", n, np.int32(n), np.int32(k), np.float32(eps), sh, bufs[3], self._pos,
-                 self._geo, self._light_pos, *bufs[:3])
+        r.launch("shadow_rays", n, np.int32(n), np.int32(k), np.float32(bias or 0.0), bufs[3], self._pos,
+                 self._geo, self._mag, self._light_pos, *bufs[:3])
         org, dirs, tfar, codes = self._map_rays(bufs, n, 2, dtypes=(np.float32,) * 3 + (np.int32,))
         return codes, org, dirs, tfar
 
@@ -180,10 +185,11 @@ class OpenCLBackend:
             self._contrib = None
         return held
 
-    def shadow_rays(self, pairs: np.ndarray, eps: float, out=None, shift=None):
+    def shadow_rays(self, pairs: np.ndarray, bias: float = 0.0, out=None):
         """pairs : (n,) int32 light-major codes light * k + sample. Returns origins (n, 3), unit
-        directions (n, 3) and tfar (n,), float32, metres, world (origins minus ``shift`` (3,) when
-        given). ``out``: optional (origins, directions, tfar) float32 arrays with room for n rays,
+        directions (n, 3) and tfar (n,), float32, metres, scene frame. bias : the shadow bias, a
+        fixed origin offset (and tfar shortening) in metres, or 0 / None for each ray's own error
+        bound (visibility.offset_ray_origin, end_offset). ``out``: optional (origins, directions, tfar) float32 arrays with room for n rays,
         filled and returned as views. The vectors are (n, 3) views of (3, n) structure-of-arrays
         memory (not C-contiguous; numpy and embreex take any strides)."""
         r, n = self.runner, int(pairs.shape[0])
@@ -199,24 +205,21 @@ class OpenCLBackend:
             bufs = [self._host_buffer(a) for a in out[:3]]
         else:
             bufs = [r.scratch("org", org.nbytes), r.scratch("dir", dirs.nbytes), r.scratch("tfar", tfar.nbytes)]
-        sh = np.zeros(4, np.float32)
-        if shift is not None:
-            sh[:3] = shift
-        r.launch("shadow_rays", n, np.int32(n), np.int32(self._k), np.float32(eps), sh,
-                 r.upload("pairs", pairs.astype(np.int32, copy=False)), self._pos, self._geo,
+        r.launch("shadow_rays", n, np.int32(n), np.int32(self._k), np.float32(bias or 0.0),
+                 r.upload("pairs", pairs.astype(np.int32, copy=False)), self._pos, self._geo, self._mag,
                  self._light_pos, *bufs)
         if out is None:
             org3, dirs3 = np.empty((3, n), np.float32), np.empty((3, n), np.float32)
             return r.read(bufs[0], org3).T, r.read(bufs[1], dirs3).T, r.read(bufs[2], tfar)
         return self._map_rays(bufs, n, 2)
 
-    def inside(self, vis, n_rays: int, eps: float, out=None) -> np.ndarray:
+    def inside(self, vis, n_rays: int, out=None) -> np.ndarray:
         """Which loaded samples are buried in geometry, (k,) bool: the rule and direction set of
         ``vis.inside`` (visibility.py, the numpy twin), with rays built and back-face votes
         counted in kernels and only the tracing left to ``vis`` (Embree closest hit).
 
-        vis : an EmbreeVisibility / BruteForceVisibility of the scene; eps : origin offset along
-        the geometric normal, metres; out : optional (origins, directions) float32 arrays of
+        vis : an EmbreeVisibility / BruteForceVisibility of the scene (origins are offset by each
+        sample's own error bound, the inside offset, as ``vis.inside`` does); out : optional (origins, directions) float32 arrays of
         (c, 3) rays each to build rays into (zero-copy), as for :meth:`shadow_rays`.
         """
         r, k, n_rays = self.runner, self._k, int(n_rays)
@@ -232,8 +235,6 @@ class OpenCLBackend:
         if out is None:
             out = (r.host_array("ray_org", RAY_BATCH * 3, np.float32), r.host_array("ray_dir", RAY_BATCH * 3, np.float32))
         capacity = min(a.size // 3 for a in out[:2])
-        shift = np.zeros(4, np.float32)
-        shift[:3] = vis.centre
 
         def back_hits(idx, j0, j1):
             m = j1 - j0
@@ -244,8 +245,8 @@ class OpenCLBackend:
                 n_sel = sel.shape[0]
                 self._release_maps()
                 bufs = [self._host_buffer(arr) for arr in out[:2]]
-                r.launch("inside_rays", n_sel, np.int32(n_sel), np.int32(m), np.int32(k), np.int32(j0), np.float32(eps), shift,
-                         r.upload("inside_sel", sel.astype(np.int32)), self._pos, self._geo, local,
+                r.launch("inside_rays", n_sel, np.int32(n_sel), np.int32(m), np.int32(k), np.int32(j0),
+                         r.upload("inside_sel", sel.astype(np.int32)), self._pos, self._geo, self._mag, local,
                          *bufs, rows=m)
                 org, dirs = self._map_rays(bufs, m * n_sel, 2)
                 prim = vis.closest_shifted(org, dirs)

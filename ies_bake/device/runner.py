@@ -16,6 +16,7 @@ import time
 import numpy as np
 
 from ..errors import BakeError
+from ..visibility import POSITION_ERROR, TRACER_ERROR
 
 #: Kernel sources, joined in this order into one program.
 KERNEL_FILES = ("irradiance.cl",)
@@ -138,7 +139,8 @@ class Runner:
         self._host: dict[str, np.ndarray] = {}
         self._host_bufs: dict[int, tuple] = {}
         t0 = time.perf_counter()
-        options = [f"-DLOCAL_SIZE={LOCAL_SIZE}", "-cl-mad-enable", "-cl-no-signed-zeros"]
+        options = [f"-DLOCAL_SIZE={LOCAL_SIZE}", f"-DPOSITION_ERROR={POSITION_ERROR!r}f",
+                   f"-DTRACER_ERROR={TRACER_ERROR!r}f", "-cl-mad-enable", "-cl-no-signed-zeros"]
         try:
             self.program = cl.Program(self.context, kernel_source()).build(options=options)
         except cl.RuntimeError as exc:  # a build failure is a bug in kernels/, say so loudly

@@ -22,16 +22,19 @@ def lux_stats(img: np.ndarray, cov: np.ndarray) -> dict:
     }
 
 
-def bake_report(scene, settings, pack, results, totals, eps, backend, kernel_times, reused, stages, t_start,
-                c_start) -> dict:
-    """The report dict of a finished bake (timings up to now)."""
+def bake_report(scene, settings, pack, results, totals, shadow_bias, backend, kernel_times, reused, stages,
+                t_start, c_start) -> dict:
+    """The report dict of a finished bake (timings up to now). Light positions are world metres
+    (the scene frame's float64 origin added back); ``shadow_bias_m`` is the user's fixed shadow
+    bias, or None where every ray was offset by its own error bound."""
     packed = set(int(i) for i in pack.source_index)
+    origin = np.asarray(getattr(scene, "origin", np.zeros(3)), np.float64)
     lights = []
     for i, l in enumerate(scene.lights):
         flux = float(l.profile.total_flux())
         lights.append({
             "name": l.name, "node": int(l.node), "multiplier": float(l.multiplier),
-            "color": [float(c) for c in l.color], "position": [float(x) for x in l.position],
+            "color": [float(c) for c in l.color], "position": [float(x) for x in origin + l.position],
             "profile_flux_lm": flux,
             "emitted_flux_lm": flux * float(l.multiplier) * float(np.mean(l.color)),
             "culled": i not in packed,
@@ -39,6 +42,7 @@ def bake_report(scene, settings, pack, results, totals, eps, backend, kernel_tim
     report = {
         "tool": "ies_bake", "version": __version__,
         "scene": scene.path,
+        "scene_origin_m": [float(x) for x in origin],
         "instances": [{"name": r.name, "node": int(r.node), "exr": f"{r.name}.exr", "width": r.width,
                        "height": r.height, **r.stats} for r in results],
         "lights": lights,
@@ -46,7 +50,7 @@ def bake_report(scene, settings, pack, results, totals, eps, backend, kernel_tim
         "pairs": totals["pairs"], "pairs_culled": totals["pairs_culled"],
         "rays": totals["rays"], "inside_rays": totals["inside_rays"],
         "samples": totals["samples"], "invalid_samples": totals["invalid_samples"],
-        "tiles": totals["tiles"], "shadow_bias_m": eps,
+        "tiles": totals["tiles"], "shadow_bias_m": shadow_bias,
         "device": {**backend.description, "program_reused": bool(reused)},
         "kernel_seconds": kernel_times,
         "seconds": {**stages.seconds, "total": time.perf_counter() - t_start},

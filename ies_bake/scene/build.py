@@ -11,7 +11,7 @@ from .gltf_format import UNDERSTOOD_EXTENSIONS
 from .gltf_read import GltfAsset, as_object, get_index, get_int, get_number, get_numbers, read_asset
 from .lights import ies_profile, light_list, light_rotation, punctual_profile
 from .meshes import Primitive, decode_mesh, mesh_instance, mesh_with_uvs
-from .model import Instance, Light, Scene, UniqueNames, safe_name
+from .model import Instance, Light, Scene, UniqueNames, recentre, safe_name
 from .nodes import scene_nodes
 
 # --------------------------------------------------------------------------------------------
@@ -127,7 +127,9 @@ def build_scene(asset: GltfAsset, *, uv_set: int = 1, generate_uvs: bool = False
                 entry_name = khr_lights[li].get("name") if isinstance(khr_lights[li], dict) else None
                 lights.append(_make_light(world, node_index, -1, raw_name or entry_name, fallback, profiles,
                                           profile_keys[key], multiplier, color, light_names, warnings))
-    return Scene(path=path, instances=instances, lights=lights, profiles=profiles, asset=asset, warnings=warnings)
+    origin = recentre(path, instances, lights)
+    return Scene(path=path, instances=instances, lights=lights, profiles=profiles, asset=asset, warnings=warnings,
+                 origin=origin)
 
 
 def _make_light(world, node_index, index, raw_name, fallback, profiles, key, multiplier, color, names,

@@ -261,10 +261,10 @@ def mesh_instance(asset: GltfAsset, node_index: int, world: np.ndarray, m: int, 
         normals[need_all] = computed[need_all]
         still = need_all & (np.linalg.norm(normals, axis=1) == 0)
         normals[still] = (0.0, 0.0, 1.0)  # vertices no triangle with area touches
-    pos32 = positions.astype(np.float32)
-    if not np.all(np.isfinite(pos32)):
-        raise GltfError(asset.path, f"/nodes/{node_index}", "world positions overflow float32")
-    return Instance(name=name, node=node_index, mesh=m, world_from_node=world.copy(), positions=pos32,
+    if not np.all(np.isfinite(positions)):
+        raise GltfError(asset.path, f"/nodes/{node_index}", "world positions are not finite")
+    # float64 world metres until build_scene knows the scene origin (see recentre)
+    return Instance(name=name, node=node_index, mesh=m, world_from_node=world.copy(), positions=positions,
                     normals=normals.astype(np.float32), uvs=np.concatenate(uv_parts).astype(np.float32),
                     triangles=tris.astype(np.uint32))
 

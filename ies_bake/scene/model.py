@@ -1,4 +1,12 @@
-"""The :class:`Scene` record the bake reads: instances and lights as plain arrays, and their names."""
+"""The :class:`Scene` record the bake reads: instances and lights as plain arrays, and their names.
+
+Frames: glTF world coordinates can be large (buildings exported at map coordinates, 1e5-1e6 m),
+where float32 steps are centimetres. So a Scene keeps a float64 ``origin`` (world metres) and holds
+every position relative to it, in the **scene frame**: ``p_world = origin + p_scene`` (a pure
+translation, ``world_from_scene``). Every stage after loading (rasteriser, kernels, Embree, the
+inside test) works in the scene frame; outputs that name world positions add the origin back in
+float64.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -7,18 +15,20 @@ import unicodedata
 
 import numpy as np
 
+from ..errors import GltfError
 from ..photometry.profile import IESProfile
 from .gltf_read import GltfAsset
 
 
 @dataclass
 class Instance:
-    """One node's mesh in world space (one lightmap).
+    """One node's mesh in the scene frame (one lightmap).
 
     name : str, unique and filesystem-safe (see module docstring); node, mesh : glTF indices
-    world_from_node : (4, 4) float64
-    positions : (n, 3) float32, metres, world
-    normals : (n, 3) float32, unit, world
+    world_from_node : (4, 4) float64, world (not scene) frame, as in the glTF
+    positions : (n, 3) float32, metres, scene frame (world minus ``Scene.origin``, subtracted in
+        float64 before the cast)
+    normals : (n, 3) float32, unit, world (= scene frame: the frames differ by a translation)
     uvs : (n, 2) float32, lightmap UV, glTF convention ((0, 0) = image top-left)
     triangles : (m, 3) uint32, counter-clockwise seen from the front (winding fixed for det < 0)
     """
@@ -39,7 +49,7 @@ class Light:
 
     name : str; node : glTF node index
     index : index into the ``EXT_lights_ies`` lights array (-1 for KHR_lights_punctual)
-    position : (3,) float64, metres, world
+    position : (3,) float64, metres, scene frame (world minus ``Scene.origin``)
     world_from_light : (3, 3) float64, orthonormal, det +1 (light frame: photometric (0, 0) = -Z)
     profile : the IESProfile; profile_key : index into ``Scene.profiles`` (shared profiles share it)
     multiplier : float >= 0; color : (3,) float64 in [0, 1], linear RGB
@@ -59,7 +69,10 @@ class Light:
 @dataclass
 class Scene:
     """Everything a bake needs, as plain arrays. ``asset`` is the parsed document (for writing the
-    baked glTF); ``warnings`` are human-readable notes, each starting with a JSON pointer."""
+    baked glTF); ``warnings`` are human-readable notes, each starting with a JSON pointer.
+    ``origin`` : (3,) float64, metres, world: the scene frame's origin (``load_scene`` puts it at
+    the centre of the world AABB of every instance position; zeros for scenes built by hand, whose
+    arrays are then world coordinates)."""
 
     path: str | None
     instances: list[Instance]
@@ -67,14 +80,51 @@ class Scene:
     profiles: list[IESProfile]
     asset: GltfAsset | None = None
     warnings: list[str] = field(default_factory=list)
+    origin: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    @property
+    def world_from_scene(self) -> np.ndarray:
+        """(4, 4) float64: the translation by ``origin`` taking scene-frame points to world."""
+        m = np.eye(4)
+        m[:3, 3] = self.origin
+        return m
+
+    @property
+    def scene_from_world(self) -> np.ndarray:
+        """(4, 4) float64: the inverse of :attr:`world_from_scene`."""
+        m = np.eye(4)
+        m[:3, 3] = -np.asarray(self.origin, np.float64)
+        return m
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """World AABB (lo, hi), (3,) float64 metres, of all instance positions (zeros if none)."""
+        """Scene-frame AABB (lo, hi), (3,) float64 metres, of all instance positions (zeros if none)."""
         if not self.instances:
             return np.zeros(3), np.zeros(3)
         lo = np.min([i.positions.min(axis=0) for i in self.instances], axis=0).astype(np.float64)
         hi = np.max([i.positions.max(axis=0) for i in self.instances], axis=0).astype(np.float64)
         return lo, hi
+
+
+def recentre(path, instances: list[Instance], lights: list[Light]) -> np.ndarray:
+    """Move float64 world ``instances`` positions and ``lights`` positions into the scene frame, in
+    place, and return its origin: (3,) float64 world metres, the centre of the world AABB of every
+    instance position (zeros without instances). Positions are subtracted in float64 and only then
+    rounded to float32, so their precision depends on the scene's extent, not on where it sits.
+    Raises GltfError (the node's pointer) where a scene-frame position overflows float32."""
+    origin = np.zeros(3)
+    if instances:
+        lo = np.min([np.asarray(i.positions, np.float64).min(axis=0) for i in instances], axis=0)
+        hi = np.max([np.asarray(i.positions, np.float64).max(axis=0) for i in instances], axis=0)
+        origin = 0.5 * (lo + hi)
+    for inst in instances:
+        p = (np.asarray(inst.positions, np.float64) - origin).astype(np.float32)
+        if not np.all(np.isfinite(p)):
+            raise GltfError(path, f"/nodes/{inst.node}", "scene-frame positions overflow float32 "
+                            "(the scene is too large)")
+        inst.positions = p
+    for light in lights:
+        light.position = np.asarray(light.position, np.float64) - origin
+    return origin
 
 
 # --------------------------------------------------------------------------------------------
