@@ -12,7 +12,7 @@ class Texels:
 
     width, height : int
         Lightmap size in texels.
-    positions : (k, 3) float32, metres, world
+    positions : (k, 3) float32, metres, scene frame (the instance's frame: see scene.model)
     normals : (k, 3) float32, unit interpolated shading normals, world
     geo_normals : (k, 3) float32, unit geometric (face) normals, world, from the counter-clockwise
         winding of the world triangle

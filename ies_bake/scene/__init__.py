@@ -10,7 +10,8 @@ Geometry
 Nodes of the default ``scene`` (else the first scene, else every root node) are visited depth-first.
 Each node with a ``mesh`` gives one :class:`Instance`: all its triangle primitives (mode 4; strips
 5 and fans 6 converted with the glTF spec's vertex order, index-degenerate triangles dropped; points
-and lines skipped with a warning) concatenated, positions transformed by ``world_from_node``,
+and lines skipped with a warning) concatenated, positions transformed by ``world_from_node`` (in
+float64, then made relative to ``Scene.origin`` and rounded to float32: see :mod:`.model`),
 normals by its inverse transpose and renormalised, winding reversed where the determinant is
 negative so that counter-clockwise stays the front face. Where a primitive has no NORMAL,
 area-weighted vertex normals of the world-space triangles are used (also for zero-length normals
