@@ -87,9 +87,8 @@ RES = 256
 
 def _site(path):
     b = GltfBuilder(generator="ies_bake test")
-    y = np.array([0.0, 0.0, 0.0])
     half = PATCH / 2
-    patch = shapes.quads("patch", [(y + [-half, 0, half], [PATCH, 0, 0], [0, 0, -PATCH])], gutter=0.0)
+    patch = shapes.quads("patch", [([-half, 0, half], [PATCH, 0, 0], [0, 0, -PATCH])], gutter=0.0)
     cube = shapes.box("box", [0.0, BOX / 2, 0.0], [BOX, BOX, BOX])
     # far markers make the site 2 km across (the old bias was 1e-4 of its 2.8 km diagonal: 28 cm)
     marker = shapes.quads("marker", [([-0.5, 0, 0.5], [1, 0, 0], [0, 0, -1])])
@@ -156,5 +155,4 @@ def test_small_box_on_a_2km_site_keeps_its_contact_shadow(tmp_path):
     E = unshadowed.reshape(RES, RES)
     assert np.all(lux[all_shadow] == 0.0)                      # the contact shadow is kept
     np.testing.assert_allclose(lux[all_lit], E[all_lit], rtol=1e-3)   # no acne, the direct term exact
-    # the shadow touches the box: texels next to the footprint on the side away from the light
-    assert (under.any() and not cov[under & inner].any())     # buried texels under the box excluded
+    assert under.any() and not cov[under & inner].any()       # texels under the box: buried, excluded
