@@ -69,7 +69,18 @@ def write_and_load(b: GltfBuilder, tmp_path, edit=None, name="q.gltf"):
         doc = json.loads(path.read_text())
         edit(doc)
         path.write_text(json.dumps(doc))
-    return load_scene(path)
+    return world_frame(load_scene(path))
+
+
+def world_frame(scene):
+    """The scene with its arrays back in world coordinates (origin 0), so the tests can place
+    sample points by their world position; materials do not depend on the frame."""
+    for inst in scene.instances:
+        inst.positions = (inst.positions.astype(np.float64) + scene.origin).astype(np.float32)
+    for light in scene.lights:
+        light.position = light.position + scene.origin
+    scene.origin = np.zeros(3)
+    return scene
 
 
 def points_on_quad(n=400, seed=1):
@@ -492,7 +503,7 @@ def test_texcoords_follow_the_vertex_split_of_generated_uvs(tmp_path, monkeypatc
     assert len(s.instances[0].positions) > 8                  # xatlas did split the vertices
     t = rasterize(s.instances[0], 64, 64)
     albedo, _ = surface_maps(s, 0, t)
-    uv = uv_of(t.positions.astype(np.float64)) * 4
+    uv = uv_of(t.positions.astype(np.float64) + s.origin) * 4          # world positions: scene frame + origin
     keep = (np.abs(uv - np.round(uv)) > 1e-3).all(axis=1)
     lin = srgb_closed_form(checker_image(4, 4) / 255.0)
     expect = lin[np.floor(uv[:, 1]).astype(int) % 4, np.floor(uv[:, 0]).astype(int) % 4]

@@ -39,7 +39,7 @@ from ..device.limits import RAY_BATCH
 from ..outputs.dilate import dilate
 from ..outputs.report import lux_stats
 from ..scene import materials
-from ..visibility import EmbreeVisibility
+from ..visibility import POSITION_ERROR, TRACER_ERROR, EmbreeVisibility
 from .maps import build_atlas, gather_points, surface_maps_of, upsample_weights
 from .qmc import check_rays, point_keys, sobol_2d
 
@@ -81,7 +81,7 @@ def _triangle_tables(scene, vis):
             owner[f:f + t.shape[0]] = i
             rows.append(inst.uvs.astype(np.float32)[t])
             f += t.shape[0]
-    p = vis.positions[vis.indices] - vis.centre            # (F, 3, 3) float64, shifted frame
+    p = vis.positions[vis.indices]                         # (F, 3, 3) float64, scene frame
     v0 = p[:, 0].astype(np.float32)
     tri[:, 0:3] = v0
     tri[:, 4:7] = p[:, 1].astype(np.float32) - v0
@@ -103,7 +103,20 @@ def _backend(runner, sobol, lk):
     return OpenCLBounce(runner, sobol, lk)
 
 
-def gather_indirect(scene, results, settings, vis, runner, eps: float, stages, *, surface_maps=None) -> dict:
+def gather_offset(vis, shadow_bias: float | None) -> float:
+    """Gather-ray origin offset along the geometric normal, metres: ``shadow_bias`` when the user
+    fixed one, else the floating-point error bound of visibility's offset rule
+    (``POSITION_ERROR`` and ``TRACER_ERROR``) taken at the largest coordinate magnitude of the
+    scene frame, times sqrt(3) for the dot product with the normal and 2 for safety. One bound for
+    every gather point (a per-point bound like the shadow rays' is left for later): it is never
+    smaller than any point's own bound, and at most a few micrometres in a 100 m scene."""
+    if shadow_bias:
+        return float(shadow_bias)
+    m = float(np.max(np.abs(vis.positions))) if vis.positions.size else 1.0
+    return 2.0 * np.sqrt(3.0) * (POSITION_ERROR + TRACER_ERROR) * max(m, 1e-3)
+
+
+def gather_indirect(scene, results, settings, vis, runner, eps: float | None, stages, *, surface_maps=None) -> dict:
     """Add ``settings.bounces`` bounces to the direct ``results`` (list of InstanceResult, in
     scene order) in place: ``irradiance`` becomes the total, ``layers`` gets ``direct`` and
     ``indirect`` (lux), ``stats`` the total's lux figures plus ``indirect_share`` (indirect over
@@ -111,7 +124,8 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float, stages, *
     from the two independent half-estimates, over its mean). Returns the report's bounce section.
 
     vis : the bake's EmbreeVisibility, or None (one is built); runner : an OpenCL Runner, or None
-    for the numpy twin; eps : ray-origin offset along the geometric normal, metres."""
+    for the numpy twin; eps : ray-origin offset along the geometric normal, metres, or None for
+    :func:`gather_offset`."""
     surface_maps = surface_maps or materials.surface_maps
     lk = check_rays(settings.indirect_rays)
     K = 1 << lk
@@ -120,6 +134,8 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float, stages, *
     if own_vis:
         with stages("bvh_build"):
             vis = EmbreeVisibility(scene, threads=settings.threads)
+    if eps is None:
+        eps = gather_offset(vis, settings.shadow_bias)
     rep = IndirectReport()
     backend = _backend(runner, sobol_2d(K // 2), lk)
     try:
@@ -134,7 +150,7 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float, stages, *
                                    var=np.zeros(texels.shape[0])))
             tri, owner = _triangle_tables(scene, vis)
             backend.set_scene(tri, owner, np.zeros((max(len(results), 1), 4), np.int32))
-        shift = vis.centre
+        shift = np.zeros(3)                                # rays are in the scene frame already
 
         def trace(org, dirs):
             with stages("gather_trace"):
