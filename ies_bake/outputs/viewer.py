@@ -30,7 +30,8 @@ The report contract (what :func:`write_viewer` reads)
 -----------------------------------------------------
 - ``report["instances"]``: list of ``{"name", "node", "exr", "width", "height", "lux_max", ...}``
   (``node`` = glTF node index of the baked glTF, ``exr`` = file name in OUT, ``lux_max`` in lux);
-- ``report["outputs"]["gltf"]``: path of the baked glTF, which must be in OUT;
+- ``report["outputs"]["gltf"]``: path of the baked glTF; only its file name is used, and that
+  file must be in OUT (the page is served from OUT alone);
 - ``report["layers"]`` (optional): extra layer names, e.g. ``["direct", "indirect"]``; each
   instance EXR then holds channels ``<layer>.R``, ``<layer>.G``, ``<layer>.B`` (lux) beside the
   total in ``R``, ``G``, ``B``;
@@ -222,8 +223,6 @@ def _manifest(out: Path, report: dict):
     gpath = out / gname
     if not gpath.is_file():
         raise BakeError(where, "outputs.gltf", f"{gname} is not in {out}")
-    if Path(gltf).exists() and not Path(gltf).samefile(gpath):
-        raise BakeError(where, "outputs.gltf", f"{gltf} is not in {out}; the viewer serves OUT only")
     layers = report.get("layers") or []
     groups = report.get("light_groups") or []
     if not (isinstance(layers, list) and all(isinstance(x, str) and _LAYER_NAME.match(x) for x in layers)

@@ -155,6 +155,29 @@ class GroupMixer {
   }
 }
 
+// EXRLoader (r170) reads header strings up to a NUL without a bounds check, so a file cut short
+// or corrupted in its header would hang the page; walk the attribute list first, bounded.
+function checkExrHeader(buffer) {
+  const b = new Uint8Array(buffer), dv = new DataView(buffer);
+  if (b.length < 8 || dv.getUint32(0, true) !== 20000630) throw new Error('not an OpenEXR file');
+  let p = 8;
+  const string = () => {
+    const start = p;
+    while (p < b.length && b[p] !== 0) p++;
+    if (p >= b.length) throw new Error('truncated or corrupt EXR header');
+    p++;
+    return p - start - 1;
+  };
+  for (let n = 0; n < 100000; n++) {
+    if (string() === 0) return;            // an empty name ends the header
+    string();                              // attribute type
+    const size = p + 4 <= b.length ? dv.getInt32(p, true) : -1;
+    if (size < 0 || p + 4 + size > b.length) throw new Error('truncated or corrupt EXR header');
+    p += 4 + size;
+  }
+  throw new Error('corrupt EXR header (too many attributes)');
+}
+
 function nextFrame() {
   return new Promise((resolve) => requestAnimationFrame(() => resolve()));
 }
@@ -172,9 +195,13 @@ async function main() {
     tonemap: query.get('tonemap') || 'neutral',
     factors: groups.map((g) => numberParam(`g.${g}`, 1, 0, 10)),
   };
-  if (!['lit', 'lux'].includes(state.view)) throw new Error(`?view= must be lit or lux, got "${state.view}"`);
-  if (!layers.includes(state.layer)) throw new Error(`?layer= must be one of ${layers.join(', ')}, got "${state.layer}"`);
-  if (!(state.tonemap in TONE_MAPS)) throw new Error(`?tonemap= must be one of ${Object.keys(TONE_MAPS).join(', ')}`);
+  const validate = (s) => {
+    if (!['lit', 'lux'].includes(s.view)) throw new Error(`?view= must be lit or lux, got "${s.view}"`);
+    if (!layers.includes(s.layer)) throw new Error(`?layer= must be one of ${layers.join(', ')}, got "${s.layer}"`);
+    if (!(s.tonemap in TONE_MAPS)) throw new Error(`?tonemap= must be one of ${Object.keys(TONE_MAPS).join(', ')}`);
+    if (!Number.isFinite(s.ev) || !s.factors.every((f) => Number.isFinite(f) && f >= 0)) throw new Error('bad exposure or group factor');
+  };
+  validate(state);
   const cameraParam = vec3Param('camera'), targetParam = vec3Param('target');
   const fov = numberParam('fov', 50, 5, 150);
   // ?flipy=0 shows every lightmap upside down on purpose: the browser test uses it to prove that
@@ -229,6 +256,8 @@ async function main() {
   if (!targets.length) throw new Error(`${manifest.gltf}: no node has an IESBAKE_lightmap extension`);
 
   const exr = new EXRLoader().setDataType(THREE.HalfFloatType);
+  const parseExr = exr.parse.bind(exr);
+  exr.parse = (buffer) => { checkExrHeader(buffer); return parseExr(buffer); };
   const loadLightmap = (url, label, texCoord) => exr.loadAsync(url).then((tex) => {
     tex.channel = texCoord;            // TEXCOORD_<texCoord>: three's uv1 for the usual 1
     tex.flipY = flipY;
@@ -417,12 +446,15 @@ async function main() {
     },
     /** Change view / layer / ev / tonemap / groups ({name: factor}); resolves once drawn. */
     async set(options) {
-      for (const k of ['view', 'layer', 'ev', 'tonemap']) if (options[k] !== undefined) state[k] = options[k];
+      const next = { ...state, factors: [...state.factors] };
+      for (const k of ['view', 'layer', 'ev', 'tonemap']) if (options[k] !== undefined) next[k] = options[k];
       for (const [g, f] of Object.entries(options.groups || {})) {
         const i = groups.indexOf(g);
         if (i < 0) throw new Error(`no light group "${g}"`);
-        state.factors[i] = Number(f);
+        next.factors[i] = Number(f);
       }
+      validate(next);
+      Object.assign(state, next);
       apply();
       await nextFrame();
       await nextFrame();
