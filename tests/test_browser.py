@@ -341,3 +341,34 @@ def test_no_webgl_is_reported(baked):
             assert status.startswith("error: WebGL 2 is not available"), status
     finally:
         stop()
+
+
+def test_lit_view_uses_the_gltf_base_colour(baked, browser, tmp_path):
+    """albedo = baseColorFactor (linear) for a primitive with a material; white without one."""
+    src, report, luminaires = baked
+    out = tmp_path / "coloured"
+    shutil.copytree(src, out)
+    gpath = out / Path(report["outputs"]["gltf"]).name
+    g = json.loads(gpath.read_text())
+    albedo = [0.6, 0.3, 0.1]
+    g["materials"] = [{"name": "floor paint", "pbrMetallicRoughness": {"baseColorFactor": albedo + [1.0]}}]
+    floor_node = next(n for n in g["nodes"] if n.get("name") == "floor")
+    for prim in g["meshes"][floor_node["mesh"]]["primitives"]:
+        prim["material"] = 0
+    gpath.write_text(json.dumps(g))
+    scene = ies_bake.load_scene(report["outputs"]["scene"])
+    floor = Surface(out, scene, "floor")
+    url, stop = start_server(out)
+    try:
+        _load(browser, f"{url}index.html?{POSE}&view=lit&tonemap=linear&ev=1")
+        img, panel = _shot(browser), _panel(browser)
+        k = 2 * 0.18 / 200.0
+        for name in ("centre_east", "west"):
+            p = _floor_points(luminaires)[name]
+            rgb = _pixel(browser, img, p, panel) / 255.0
+            linear = np.where(rgb <= 0.04045, rgb / 12.92, ((rgb + 0.055) / 1.055) ** 2.4)
+            val, lo, hi = floor.at(p)
+            np.testing.assert_allclose(linear, np.array(albedo) * val * k, rtol=0.12, atol=0.004,
+                                       err_msg=f"{name}: E {lo:.1f}..{hi:.1f}")
+    finally:
+        stop()

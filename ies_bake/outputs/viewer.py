@@ -88,8 +88,9 @@ The three.js recipe (the one this viewer uses, checked by ``tests/test_browser.p
     renderer.toneMapping = THREE.NeutralToneMapping;
     renderer.toneMappingExposure = 0.18 * Math.PI / 200;   // 200 lux on white reads mid grey
 
-``MeshBasicMaterial`` needs no lights: it shows ``albedo * lightMap * lightMapIntensity / pi``
-(three r155+). With ``MeshStandardMaterial`` the light map is also irradiance (the result is the
+``MeshBasicMaterial`` needs no lights: in r170 (vendored here) it shows
+``albedo * lightMap * lightMapIntensity / pi``; check the release you use, since older ones did
+not divide a basic material's light map by pi. ``ext.uri`` is relative to the glTF file. With ``MeshStandardMaterial`` the light map is also irradiance (the result is the
 same albedo * E / pi) but set ``metalness = 0``: glTF's default material, and GLTFLoader's for a
 primitive without one, is fully metallic, which has no diffuse term and renders a light map black.
 Add no lights or environment for the baked lights, or they are counted twice.
