@@ -68,7 +68,7 @@ def test_wheel_install_runs_demo_from_another_folder(tmp_path):
         "A = np.c_[p[:, [0, 2]], np.ones(len(p))]\n"
         "coef = np.linalg.lstsq(A, f.uvs.astype(float), rcond=None)[0]\n"
         "u, v = np.array([TABLE_CENTER[0], TABLE_CENTER[2], 1.0]) @ coef\n"
-        "img = ies_bake.read_exr('out/floor.exr').rgb\n"
+        "img = ies_bake.read_exr('out/floor.exr').layers['direct']  # the demo bakes 3 bounces\n"
         "print(img[int(v * img.shape[0]), int(u * img.shape[1])].mean())\n")
     r = subprocess.run([py, "-c", probe], capture_output=True, text=True, cwd=work, env=env, timeout=120)
     assert r.returncode == 0, r.stderr
