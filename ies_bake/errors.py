@@ -6,6 +6,21 @@ exception types and exit 1.
 from __future__ import annotations
 
 import os
+import re
+
+# C0 controls (newlines included: a message is one line), DEL and the C1 controls. Text copied
+# from a file (names, extension strings) must not drive the user's terminal (ESC sequences, BEL).
+_CONTROL = re.compile("[\x00-\x1f\x7f-\x9f]")
+
+
+def printable(text) -> str:
+    """``str(text)`` with every control character written as a visible escape (``\\x1b``,
+    ``\\n``, ``\\x07``), so it is safe to print on a terminal and stays on one line."""
+    def esc(m):
+        c = m.group(0)
+        return {"\n": "\\n", "\r": "\\r", "\t": "\\t"}.get(c, f"\\x{ord(c):02x}")
+
+    return _CONTROL.sub(esc, str(text))
 
 
 class IesBakeError(Exception):
@@ -30,7 +45,7 @@ class IesBakeError(Exception):
 
     def __str__(self) -> str:
         parts = [p for p in (self.path, self.where) if p]
-        return ": ".join(parts + [self.reason])
+        return printable(": ".join(parts + [str(self.reason)]))
 
     def __reduce__(self):  # keep pickling (multiprocessing) working with the custom __init__
         return (self.__class__, (self.path, self.where, self.reason))
