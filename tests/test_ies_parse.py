@@ -290,7 +290,7 @@ BAD_CASES = [
     ("negative count", _bad(record1="1 -1 1 -3 1 1 2 0 0 0"), b"1 -1 1 -3", "number of vertical angles must be >= 2"),
     ("fractional count", _bad(record1="1 -1 1 2.5 1 1 2 0 0 0"), b"1 -1 1 2.5", "must be an integer"),
     ("absurd count", _bad(record1="1 -1 1 1000000000 1000000 1 2 0 0 0"), b"1 -1 1 1000000000",
-     "only 15 remain"),
+     "more than the limit of 1000000"),
     ("counts beyond tokens", _bad(record1="1 -1 1 3 2 1 2 0 0 0"), b"1 -1 1 3 2", "needs"),
     ("unknown type", _bad(record1="1 -1 1 3 1 4 2 0 0 0"), b"1 -1 1 3 1 4", "unknown photometric type '4'"),
     ("type 1.5", _bad(record1="1 -1 1 3 1 1.5 2 0 0 0"), b"1 -1 1 3 1 1.5", "unknown photometric type"),
@@ -331,7 +331,7 @@ def test_absurd_counts_are_rejected_before_allocating():
     data = _bad(record1="1 -1 1 200000 200000 1 2 0 0 0")
     tracemalloc.start()
     try:
-        with pytest.raises(IESParseError, match="only 15 remain"):
+        with pytest.raises(IESParseError, match="more than the limit of 1000000"):
             read_ies(data)
         peak = tracemalloc.get_traced_memory()[1]
     finally:

@@ -1,12 +1,15 @@
 """LM-63 parsing: bytes -> :class:`IESProfile`, every problem an IESParseError with its line."""
 from __future__ import annotations
 
+import itertools
+import math
 import os
 import re
 
 import numpy as np
 
 from ..errors import IESParseError
+from ..guards import DEFAULT_MAX_IES_VALUES, file_size, ies_byte_limit, read_regular
 from .constants import ANGLE_TOL, FILE_GENERATION_TYPES, MAX_CANDELA, TYPE_FROM_CODE, VERSION_LINES, VERSIONS
 from .profile import IESProfile, TiltData
 from .unfold import horizontal_symmetry, vertical_warnings
@@ -24,6 +27,8 @@ _VERSION_SHORT = re.compile(r"IESNA\s*(\d{2})\Z", re.IGNORECASE)
 # Bytes that never occur in text: NUL and the C0 controls other than \t \n \v \f \r and
 # Ctrl-Z (0x1A, the DOS end-of-file mark some old files end with).
 _BINARY = re.compile(rb"[\x00-\x08\x0e-\x19\x1b-\x1f\x7f]")
+#: What a table-size error tells the user to pass (the API keyword is ``max_values``).
+IES_LIMIT_FLAG = "--max-ies-values"
 
 
 
@@ -31,25 +36,38 @@ _BINARY = re.compile(rb"[\x00-\x08\x0e-\x19\x1b-\x1f\x7f]")
 # ----------------------------------------------------------------------------------------------
 # Parsing
 # ----------------------------------------------------------------------------------------------
-def read_ies(source, *, name: str | None = None) -> IESProfile:
+def read_ies(source, *, name: str | None = None, max_values: int = DEFAULT_MAX_IES_VALUES) -> IESProfile:
     """Parse an IES LM-63 file.
 
-    source : path (str or os.PathLike) or the file's bytes. name : what to call the file in
-        messages and ``profile.path`` (default: the path; None for bytes).
+    source : path (str or os.PathLike; a regular file) or the file's bytes. name : what to call
+        the file in messages and ``profile.path`` (default: the path; None for bytes).
+    max_values : the largest candela table (and TILT block) accepted, values; files larger than
+        :func:`ies_bake.guards.ies_byte_limit` bytes are refused unread (CLI ``--max-ies-values``).
     Returns an :class:`IESProfile`; raises IESParseError(path, line, reason) for malformed input.
     """
+    limit = ies_byte_limit(max_values)
     if isinstance(source, (bytes, bytearray, memoryview)):
         data = bytes(source)
         path = name
+        size = len(data)
     else:
         path = os.fspath(source)
+        size = file_size(path)
+        data = None
+    if size is not None and size > limit:
+        raise IESParseError(name or path, None, f"file is {size} bytes, more than the {limit} bytes allowed "
+                                                f"for tables of up to {max_values} values; raise the limit "
+                                                f"with {IES_LIMIT_FLAG}")
+    if data is None:
         try:
-            with open(path, "rb") as f:
-                data = f.read()
+            data = read_regular(path, limit + 1)
         except OSError as e:
             raise IESParseError(name or path, None, f"cannot read file: {e.strerror or e}") from None
+        if len(data) > limit:  # grew since the size check
+            raise IESParseError(name or path, None, f"file is more than the {limit} bytes allowed; raise the "
+                                                    f"limit with {IES_LIMIT_FLAG}")
         path = name or path
-    return _parse(data, path)
+    return _parse(data, path, int(max_values))
 
 
 def _decode(data: bytes, path) -> str:
@@ -91,28 +109,60 @@ def _version_of(first_line: str) -> tuple[str | None, str | None, list[str]]:
 
 
 class _Tokens:
-    """The numbers after the TILT line, each with its 1-based line, consumed in order."""
+    """The numbers after the TILT line, each with its 1-based line, consumed in order.
 
-    def __init__(self, lines: list[str], first_line_no: int, path):
-        toks: list[str] = []
-        line_of: list[int] = []
-        for no, line in enumerate(lines, start=first_line_no):
-            found = _TOKEN.findall(line)
-            if found:
-                toks.extend(found)
-                line_of.extend([no] * len(found))
-        self.toks, self.line_of, self.path = toks, line_of, path
+    Tokenised lazily from ``text[offset:]`` as they are asked for, so a header that declares
+    more values than allowed is refused before the table is split into strings."""
+
+    def __init__(self, text: str, offset: int, first_line_no: int, path):
+        self.text, self.path = text, path
+        self._it = _TOKEN.finditer(text, offset)
+        self._at, self._line = offset, first_line_no     # scan position and its line
+        self.toks: list[str] = []
+        self.line_of: list[int] = []
         self.pos = 0
-        self.end_line = first_line_no + len(lines) - 1
+        self._done = False
+
+    def _next(self):
+        m = next(self._it, None)
+        if m is None:
+            self._done = True
+            return None
+        self._line += self.text.count("\n", self._at, m.start())
+        self._at = m.start()
+        return m
+
+    def _fill(self, n: int) -> None:
+        while len(self.toks) < n and not self._done:
+            m = self._next()
+            if m is not None:
+                self.toks.append(m.group(0))
+                self.line_of.append(self._line)
+
+    def has(self, n: int) -> bool:
+        """At least ``n`` values remain."""
+        self._fill(self.pos + n)
+        return len(self.toks) - self.pos >= n
 
     def remaining(self) -> int:
+        self._fill(1 << 62)
         return len(self.toks) - self.pos
+
+    def count_rest(self) -> int:
+        """Values left after the last one read, counted without keeping them."""
+        n = len(self.toks) - self.pos
+        while self._next() is not None:
+            n += 1
+        return n
 
     def line(self, k: int | None = None) -> int:
         k = self.pos if k is None else k
+        self._fill(k + 1)
         if k < len(self.line_of):
             return self.line_of[k]
-        return self.line_of[-1] if self.line_of else self.end_line
+        if self.line_of:
+            return self.line_of[-1]
+        return self._line + self.text.count("\n", self._at)
 
     def error(self, k: int | None, reason: str) -> IESParseError:
         return IESParseError(self.path, self.line(k), reason)
@@ -120,7 +170,7 @@ class _Tokens:
     def floats(self, n: int, what: str) -> tuple[np.ndarray, int]:
         """Next n numbers -> ((n,) float64, index of the first); checks each is a finite number."""
         start = self.pos
-        if n > self.remaining():
+        if not self.has(n):
             raise self.error(len(self.toks) - 1 if self.toks else None,
                              f"file ends inside {what}: expected {n} values, found {self.remaining()}")
         chunk = self.toks[start:start + n]
@@ -164,27 +214,42 @@ def _increasing(vals: np.ndarray, start: int, tokens: _Tokens, what: str) -> Non
         raise tokens.error(start + k, f"{what} must increase strictly: {vals[k - 1]:g} then {vals[k]:g}")
 
 
-def _parse(data: bytes, path) -> IESProfile:
+def _lines(text: str):
+    """(index, line, offset just past its newline) of each line, lazily: the header is split
+    into lines, the table after TILT never is."""
+    start, idx = 0, 0
+    while True:
+        end = text.find("\n", start)
+        if end < 0:
+            yield idx, text[start:], len(text)
+            return
+        yield idx, text[start:end], end + 1
+        start, idx = end + 1, idx + 1
+
+
+def _parse(data: bytes, path, max_values: int = DEFAULT_MAX_IES_VALUES) -> IESProfile:
     if not data.strip():
         raise IESParseError(path, None, "empty file")
     text = _decode(data, path)
-    lines = text.split("\n")
     if not text.strip():
         raise IESParseError(path, None, "empty file")
     warnings: list[str] = []
 
-    version, version_line, vwarn = _version_of(lines[0])
+    line_iter = _lines(text)
+    first = next(line_iter)
+    version, version_line, vwarn = _version_of(first[1])
     warnings += vwarn
     if version is None:
         version = "LM-63-1986"  # no version line: the first line is already a label
     keywords: list[tuple[str, str]] = []
     labels: list[str] = []
     tilt_index = None
-    for idx in range(1 if version_line is not None else 0, len(lines)):
-        line = lines[idx]
+    n_lines = 0
+    for idx, line, after in (line_iter if version_line is not None else itertools.chain([first], line_iter)):
+        n_lines = idx + 1
         m = _TILT_LINE.match(line)
         if m:
-            tilt_index = idx
+            tilt_index, table_offset = idx, after
             break
         k = _KEYWORD_LINE.match(line)
         if k:
@@ -200,7 +265,7 @@ def _parse(data: bytes, path) -> IESProfile:
         elif line.strip():
             labels.append(line.strip())
     if tilt_index is None:
-        last = len(lines) - (1 if lines[-1] == "" else 0)
+        last = n_lines - (1 if text.endswith("\n") else 0)
         raise IESParseError(path, last, "no TILT= line: the header must end with TILT=NONE, "
                                               "TILT=INCLUDE or TILT=<filename>")
     tilt_value = m.group(1)
@@ -215,15 +280,18 @@ def _parse(data: bytes, path) -> IESProfile:
         if version == "LM-63-2019":
             warnings.append("LM-63-2019 does not allow TILT=<filename>")
 
-    tokens = _Tokens(lines[tilt_index + 1:], tilt_index + 2, path)
-    if tokens.remaining() == 0:
+    tokens = _Tokens(text, table_offset, tilt_index + 2, path)
+    if not tokens.has(1):
         raise IESParseError(path, tilt_index + 1, "file ends after the TILT line (no photometric data)")
     tilt_data = None
     if tilt == "INCLUDE":
         geometry = tokens.integer("TILT lamp-to-luminaire geometry", 1, 3)
         k = tokens.pos
         n_tilt = tokens.integer("number of TILT angle/factor pairs", 1)
-        if 2 * n_tilt > tokens.remaining():
+        if n_tilt > max_values:
+            raise tokens.error(k, f"TILT block declares {n_tilt} pairs, more than the limit of {max_values} "
+                                  f"values; raise it with {IES_LIMIT_FLAG}")
+        if not tokens.has(2 * n_tilt):
             raise tokens.error(k, f"TILT block declares {n_tilt} pairs but only {tokens.remaining()} "
                                   "values remain in the file")
         angles, start = tokens.floats(n_tilt, "TILT angles")
@@ -236,12 +304,16 @@ def _parse(data: bytes, path) -> IESProfile:
 
     n_lamps = tokens.integer("number of lamps", 0)
     lumens = tokens.number("lumens per lamp")
+    k_mult = tokens.pos
     multiplier = tokens.nonnegative("candela multiplier")
     k_nv = tokens.pos
     nv = tokens.integer("number of vertical angles", 2)
     nh = tokens.integer("number of horizontal angles", 1)
+    if nv * nh > max_values:
+        raise tokens.error(k_nv, f"header declares {nv} vertical x {nh} horizontal angles = {nv * nh} candela "
+                                 f"values, more than the limit of {max_values}; raise it with {IES_LIMIT_FLAG}")
     need = 3 + nv + nh + nv * nh
-    if need > tokens.remaining() - 5:  # 5 = rest of record 1
+    if not tokens.has(need + 5):  # 5 = rest of record 1
         raise tokens.error(k_nv, f"header declares {nv} vertical x {nh} horizontal angles, which needs "
                                  f"{need + 5} more values, but only {tokens.remaining()} remain up to the "
                                  f"end of the file at line {tokens.line(len(tokens.toks) - 1)} "
@@ -286,8 +358,9 @@ def _parse(data: bytes, path) -> IESProfile:
         k = int(np.argmax(cd < 0))
         raise tokens.error(start_c + k, f"negative candela value {cd[k]:g}")
     cd = cd + 0.0  # -0.0 -> 0.0
-    if tokens.remaining():
-        warnings.append(f"line {tokens.line()}: {tokens.remaining()} values after the candela table ignored")
+    if tokens.has(1):
+        line = tokens.line()
+        warnings.append(f"line {line}: {tokens.count_rest()} values after the candela table ignored")
 
     profile = IESProfile(
         version=version, version_line=version_line, keywords=keywords, labels=labels, tilt=tilt,
@@ -295,8 +368,14 @@ def _parse(data: bytes, path) -> IESProfile:
         photometric_type=ptype, units_type=units, width=width, length=length, height=height,
         ballast_factor=ballast, ballast_lamp_factor=blp, input_watts=watts, vertical_angles=vert,
         horizontal_angles=horiz, candela=cd.reshape(nh, nv), path=path, warnings=warnings)
-    peak = float(cd.max()) * profile.scale
-    if peak > MAX_CANDELA:
+    scale = profile.scale
+    if not (math.isfinite(scale) and scale > 0.0):
+        # 0 x inf, an overflowing product or a zero factor: every intensity would be NaN, inf or 0
+        raise tokens.error(k_mult, f"candela multiplier {multiplier:g} x ballast factor {ballast:g}"
+                                   + ("" if version == "LM-63-2019" else f" x ballast-lamp factor {blp:g}")
+                                   + f" = {scale:g} is not a finite positive scale")
+    peak = float(cd.max()) * scale
+    if not (peak <= MAX_CANDELA):
         raise tokens.error(start_c + int(np.argmax(cd)),
                            f"peak intensity {peak:g} cd (candela x factors) is not plausible")
     if ptype == "C" and profile.symmetry == "none" and horiz[-1] - horiz[0] > 360.0 - ANGLE_TOL:
@@ -304,6 +383,9 @@ def _parse(data: bytes, path) -> IESProfile:
         if seam > 1e-9 * max(float(cd.max()), 1e-300):
             warnings.append(f"the {horiz[-1]:g} and {horiz[0]:g} planes differ by up to {seam:g} cd; "
                             "both kept as written")
+    flux = profile.total_flux()
+    if not (math.isfinite(flux) and flux >= 0.0):  # never expected: the angle checks and pole clamping
+        raise tokens.error(start_c, f"total flux {flux:g} lm is not finite and non-negative")
     return profile
 
 

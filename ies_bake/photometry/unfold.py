@@ -35,12 +35,14 @@ def horizontal_symmetry(ptype: str, h: np.ndarray) -> tuple[str, list[str]]:
                              f"{first + nominal_span:g} degree plane")
 
     if ptype == "C":
+        # Checked before the single-angle case too: a huge lone angle h makes [h, h + 360]
+        # collapse to one float, so every evaluation would be NaN.
+        if not (-360.0 - ANGLE_TOL <= first and last <= 720.0 + ANGLE_TOL):
+            raise ValueError(f"Type C horizontal angles {first:g}..{last:g} are outside -360..720 degrees")
         if h.size == 1:
             if not near_angle(first, 0.0):
                 warns.append(f"single horizontal angle {first:g} (LM-63 writes 0): read as rotationally symmetric")
             return "rotational", warns
-        if not (-360.0 - ANGLE_TOL <= first and last <= 720.0 + ANGLE_TOL):
-            raise ValueError(f"Type C horizontal angles {first:g}..{last:g} are outside -360..720 degrees")
         if near_angle(span, 90.0):
             if not near_angle(math.remainder(first, 90.0), 0.0):
                 raise ValueError(f"Type C horizontal angles {first:g}..{last:g}: a quadrant must start on a 90 degree plane")
@@ -80,9 +82,10 @@ def horizontal_symmetry(ptype: str, h: np.ndarray) -> tuple[str, list[str]]:
     # Types A and B: H is the lateral angle, -90..90 or 0..90 (mirrored).
     if h.size < 2:
         raise ValueError(f"Type {ptype} needs at least 2 horizontal angles, got {h.size}")
-    lo, hi = (-90.0, 90.0) if ptype == "B" else (-180.0, 180.0)
+    lo, hi = HORIZONTAL_RANGE[ptype]
     if first < lo - ANGLE_TOL or last > hi + ANGLE_TOL:
         raise ValueError(f"Type {ptype} horizontal angles {first:g}..{last:g} are outside {lo:g}..{hi:g} degrees")
+    _clamp_keeps_order(h, lo, hi, "horizontal")
     if near_angle(first, 0.0):
         if h[1] <= 0.0:
             raise ValueError(f"horizontal angles {first:g} and {h[1]:g} both lie on the 0 degree plane")
@@ -94,19 +97,33 @@ def horizontal_symmetry(ptype: str, h: np.ndarray) -> tuple[str, list[str]]:
     return "none", warns
 
 
+#: The angle ranges of each photometric type, degrees. Angles up to ANGLE_TOL beyond them are
+#: accepted and clamped onto them when the table is unfolded: past a pole sin/cos turn negative,
+#: so an unclamped 180.001 would integrate to a negative flux.
+VERTICAL_RANGE = {"C": (0.0, 180.0), "B": (-180.0, 180.0), "A": (-90.0, 90.0)}
+HORIZONTAL_RANGE = {"B": (-90.0, 90.0), "A": (-180.0, 180.0)}
+
+
+def _clamp_keeps_order(a: np.ndarray, lo: float, hi: float, what: str) -> None:
+    """ValueError when clamping ``a`` to [lo, hi] would merge two knots (both at or past a pole)."""
+    if a.size >= 2 and (a[-2] >= hi or a[1] <= lo):
+        pole = hi if a[-2] >= hi else lo
+        raise ValueError(f"two {what} angles lie at or beyond the {pole:g} degree limit")
+
+
 def vertical_warnings(ptype: str, v: np.ndarray) -> list[str]:
     """Check a vertical angle set -> warnings; ValueError(reason) if unusable."""
     if v.size < 2:
         raise ValueError(f"at least 2 vertical angles are needed, got {v.size}")
     first, last = float(v[0]), float(v[-1])
+    lo, hi = VERTICAL_RANGE[ptype]
     if ptype == "C":
-        lo, hi, std = 0.0, 180.0, ((0.0, 90.0), (90.0, 180.0), (0.0, 180.0))
-    elif ptype == "B":
-        lo, hi, std = -180.0, 180.0, ((-90.0, 90.0), (0.0, 90.0))
+        std = ((0.0, 90.0), (90.0, 180.0), (0.0, 180.0))
     else:
-        lo, hi, std = -90.0, 90.0, ((-90.0, 90.0), (0.0, 90.0))
+        std = ((-90.0, 90.0), (0.0, 90.0))
     if first < lo - ANGLE_TOL or last > hi + ANGLE_TOL:
         raise ValueError(f"Type {ptype} vertical angles {first:g}..{last:g} are outside {lo:g}..{hi:g} degrees")
+    _clamp_keeps_order(v, lo, hi, "vertical")
     if not any(near_angle(first, a) and near_angle(last, b) for a, b in std):
         return [f"non-standard Type {ptype} vertical range {first:g}..{last:g}: intensity is 0 outside it"]
     return []
@@ -202,10 +219,12 @@ def _hat_integrals(knots_rad: np.ndarray, weight: str) -> np.ndarray:
 
 def unfolded_table(p: IESProfile) -> _Table:
     """Unfold the file's angle sets to a whole-sphere table (cheap: a few array copies)."""
-    v = np.asarray(p.vertical_angles, dtype=np.float64)
+    v = np.clip(np.asarray(p.vertical_angles, dtype=np.float64), *VERTICAL_RANGE[p.photometric_type])
     h = np.asarray(p.horizontal_angles, dtype=np.float64)
     c = np.asarray(p.candela, dtype=np.float64) * p.scale
     sym, _ = horizontal_symmetry(p.photometric_type, h)
+    if p.photometric_type != "C":
+        h = np.clip(h, *HORIZONTAL_RANGE[p.photometric_type])
     if p.photometric_type == "C":
         if sym == "rotational":
             return _Table("C", v, np.array([h[0], h[0] + 360.0]), np.vstack([c[0], c[0]]), True)

@@ -53,8 +53,11 @@ def check_profile(p: IESProfile) -> None:
         horizontal_symmetry(p.photometric_type, h)
     except ValueError as e:
         fail(str(e))
-    if c.size and float(c.max()) * p.scale > MAX_CANDELA:
-        fail("peak intensity (candela x factors) is not plausible")
+    scale = p.scale
+    if not (math.isfinite(scale) and scale > 0.0):
+        fail(f"the scale (candela multiplier x factors) {scale!r} is not finite and positive")
+    if c.size and not (float(c.max()) * scale <= MAX_CANDELA):
+        fail(f"peak intensity {float(c.max()) * scale:g} cd (candela x factors) is not plausible")
     if p.tilt == "INCLUDE":
         t = p.tilt_data
         if t is None or t.geometry not in (1, 2, 3):
