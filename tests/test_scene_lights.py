@@ -109,7 +109,7 @@ def test_multiplier_color_defaults_and_clamping(tmp_path):
 def test_profile_shared_by_nodes_is_parsed_once(tmp_path, monkeypatch):
     calls = []
     real = scene_mod.read_ies
-    monkeypatch.setattr(scene_mod, "read_ies", lambda data, name=None: calls.append(name) or real(data, name=name))
+    monkeypatch.setattr(scene_mod, "read_ies", lambda data, name=None, **kw: calls.append(name) or real(data, name=name, **kw))
     b = GltfBuilder()
     l0 = b.add_ies_profile(isotropic_profile(1.0))
     l1 = b.add_ies_profile(isotropic_profile(2.0))

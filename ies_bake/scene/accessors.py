@@ -6,6 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import GltfError
+from ..guards import MIB
 from .gltf_format import COMPONENT_DTYPES, TYPE_SHAPES
 from .gltf_read import GltfAsset, as_object, get_index, get_int, json_kind
 
@@ -43,7 +44,7 @@ def accessor_info(asset: GltfAsset, index: int) -> AccessorInfo:
     t = acc.get("type")
     if "type" not in acc:
         raise GltfError(path, ptr + "/type", "required property is missing")
-    if t not in TYPE_SHAPES:
+    if not isinstance(t, str) or t not in TYPE_SHAPES:
         raise GltfError(path, ptr + "/type", f"unknown accessor type {t!r}")
     count = get_int(path, acc, "count", ptr, minimum=1)
     normalized = acc.get("normalized", False)
@@ -129,19 +130,18 @@ def read_accessor(asset: GltfAsset, index: int, *, raw: bool = False) -> np.ndar
     ptr = f"/accessors/{index}"
     acc = asset.json["accessors"][index]
     dtype = COMPONENT_DTYPES[info.component_type]
+    cost = info.count * info.ncomp * (dtype.itemsize + (4 if info.normalized and not raw else 0))
     if "bufferView" in acc:
         view = get_int(path, acc, "bufferView", ptr)
         offset = get_int(path, acc, "byteOffset", ptr, 0)
+        _charge(asset, ptr, cost)
         values = _read_elements(asset, view, ptr + "/bufferView", ptr, offset, info.count, info, True,
                                 "the accessor")
     else:
         if "byteOffset" in acc and acc["byteOffset"] not in (0,):
             raise GltfError(path, ptr + "/byteOffset", "byteOffset without a bufferView")
-        nbytes = info.count * info.ncomp * dtype.itemsize
-        limit = max(_ZERO_ACCESSOR_MIN_LIMIT, _ZERO_ACCESSOR_FACTOR * sum(len(b) for b in asset.buffers))
-        if nbytes > limit:
-            raise GltfError(path, ptr, f"accessor without a bufferView would allocate {nbytes} bytes of zeros "
-                                       f"(limit {limit}); refusing")
+        check_zero_fill(asset, index, info)
+        _charge(asset, ptr, cost)
         values = np.zeros((info.count, info.ncomp), dtype=dtype)
     if "sparse" in acc:
         _apply_sparse(asset, index, info, values)
@@ -155,6 +155,27 @@ def read_accessor(asset: GltfAsset, index: int, *, raw: bool = False) -> np.ndar
     values.flags.writeable = False
     asset._accessor_cache[key] = values
     return values
+
+
+def _charge(asset: GltfAsset, ptr: str, nbytes: int) -> None:
+    """Count ``nbytes`` of decoding against the asset's budget before they are allocated."""
+    total = asset.decoded_bytes + int(nbytes)
+    limit = asset.limits.max_decoded_bytes
+    if total > limit:
+        raise GltfError(asset.path, ptr, f"decoding it would bring the accessor data decoded so far to "
+                                         f"{total / MIB:.0f} MiB, over the limit of {limit / MIB:.0f} MiB; raise "
+                                         "the limit with --max-decoded-mb")
+    asset.decoded_bytes = total
+
+
+def check_zero_fill(asset: GltfAsset, index: int, info: AccessorInfo) -> None:
+    """GltfError when accessor ``index`` (without a bufferView) would allocate more zeros than
+    the larger of 64 MiB and 16x the asset's buffer bytes."""
+    nbytes = info.count * info.ncomp * COMPONENT_DTYPES[info.component_type].itemsize
+    limit = max(_ZERO_ACCESSOR_MIN_LIMIT, _ZERO_ACCESSOR_FACTOR * sum(len(b) for b in asset.buffers))
+    if nbytes > limit:
+        raise GltfError(asset.path, f"/accessors/{index}", f"accessor without a bufferView would allocate {nbytes} "
+                                                          f"bytes of zeros (limit {limit}); refusing")
 
 
 def _apply_sparse(asset: GltfAsset, index: int, info: AccessorInfo, values: np.ndarray) -> None:

@@ -6,11 +6,12 @@ import os
 import numpy as np
 
 from ..errors import BakeError, GltfError
+from ..guards import LoadLimits
 from ..photometry.profile import IESProfile
 from .gltf_format import UNDERSTOOD_EXTENSIONS
 from .gltf_read import GltfAsset, as_object, get_index, get_int, get_number, get_numbers, read_asset
-from .lights import ies_profile, light_list, light_rotation, punctual_profile
-from .meshes import Primitive, decode_mesh, mesh_instance, mesh_with_uvs
+from .lights import check_multiplier, ies_profile, light_list, light_rotation, punctual_profile
+from .meshes import Primitive, check_triangle_budget, decode_mesh, mesh_instance, mesh_with_uvs
 from .model import Instance, Light, Scene, UniqueNames, safe_name
 from .nodes import scene_nodes
 
@@ -44,16 +45,17 @@ def _node_light(path, exts: dict, name: str, nptr: str, lights: list) -> tuple[s
 
 
 def load_scene(path: str | os.PathLike, *, uv_set: int = 1, generate_uvs: bool = False,
-               allow_external: bool = False) -> Scene:
+               allow_external: bool = False, limits: LoadLimits | None = None) -> Scene:
     """Load a .gltf/.glb into a :class:`Scene` (rules in the module docstring).
 
     uv_set : n of the ``TEXCOORD_n`` set holding lightmap UVs. generate_uvs : chart meshes without
     a usable set with xatlas. allow_external : allow URIs outside the asset's folder (the network is
-    never used). Raises GltfError (file, JSON pointer, reason) for malformed or unsafe input.
+    never used). limits : decoded-bytes, world-triangle and IES-table budgets (defaults of
+    :mod:`ies_bake.guards`). Raises GltfError (file, JSON pointer, reason) for malformed or unsafe input.
     """
     if isinstance(uv_set, bool) or not isinstance(uv_set, int) or uv_set < 0:
         raise BakeError(None, "uv_set", f"must be an integer >= 0, found {uv_set!r}")
-    asset = read_asset(path, allow_external=allow_external)
+    asset = read_asset(path, allow_external=allow_external, limits=limits)
     return build_scene(asset, uv_set=uv_set, generate_uvs=generate_uvs)
 
 
@@ -65,6 +67,7 @@ def build_scene(asset: GltfAsset, *, uv_set: int = 1, generate_uvs: bool = False
     warnings: list[str] = []
     _note_extensions(asset, warnings)
     visited = scene_nodes(asset)
+    check_triangle_budget(asset, visited)      # instances x triangles, before any is built
     ies_lights = light_list(asset, "EXT_lights_ies")
     khr_lights = light_list(asset, "KHR_lights_punctual")
 
@@ -110,6 +113,7 @@ def build_scene(asset: GltfAsset, *, uv_set: int = 1, generate_uvs: bool = False
             if key not in profile_keys:
                 profile_keys[key] = len(profiles)
                 profiles.append(ies_profile(asset, li, warnings))
+            check_multiplier(path, lptr, multiplier, profiles[profile_keys[key]])
             entry_name = ies_lights[li].get("name") if isinstance(ies_lights[li], dict) else None
             lights.append(_make_light(world, node_index, li, raw_name or entry_name, fallback, profiles,
                                       profile_keys[key], multiplier, color, light_names, warnings))

@@ -42,6 +42,7 @@ import urllib.request
 import numpy as np
 
 from ..errors import GltfError
+from ..guards import LoadLimits, read_regular
 from .gltf_format import CHUNK_BIN, CHUNK_JSON, GLB_MAGIC, UNDECODABLE_EXTENSIONS
 
 URI_SCHEME = re.compile(r"^([A-Za-z][A-Za-z0-9+.\-]*):")
@@ -68,6 +69,10 @@ class GltfAsset:
         Whether URIs outside ``base_dir`` (never the network) are allowed.
     container : str
         ``"gltf"`` or ``"glb"``.
+    limits : LoadLimits
+        Budgets of decoded bytes, world triangles and IES table sizes (:mod:`ies_bake.guards`).
+    decoded_bytes, world_triangles : int
+        Running totals checked against ``limits`` by the accessor reader and the mesh instancer.
     uv_set : int
         The ``TEXCOORD_n`` set :func:`ies_bake.scene.load_scene` used for lightmaps.
     generated_uvs : dict
@@ -82,14 +87,18 @@ class GltfAsset:
     base_dir: str = "."
     allow_external: bool = False
     container: str = "gltf"
+    limits: LoadLimits = field(default_factory=LoadLimits)
+    decoded_bytes: int = 0
+    world_triangles: int = 0
     uv_set: int = 1
     generated_uvs: dict = field(default_factory=dict)
     _accessor_cache: dict = field(default_factory=dict, repr=False, compare=False)
 
-    def read_uri(self, uri: Any, pointer: str) -> bytes:
-        """The bytes a ``uri`` names (data: URI or safe local file); GltfError at ``pointer``."""
+    def read_uri(self, uri: Any, pointer: str, max_bytes: int | None = None) -> bytes:
+        """The bytes a ``uri`` names (data: URI or safe local regular file, at most ``max_bytes``
+        of it); GltfError at ``pointer``."""
         return _read_uri(uri, path=self.path, base_dir=self.base_dir,
-                         allow_external=self.allow_external, pointer=pointer)
+                         allow_external=self.allow_external, pointer=pointer, max_bytes=max_bytes)
 
 
 # --------------------------------------------------------------------------------------------
@@ -204,20 +213,23 @@ def get_index(path, doc: dict, obj: dict, key: str, pointer: str, array: str,
 # Containers
 
 
-def read_asset(path: str | os.PathLike, *, allow_external: bool = False) -> GltfAsset:
-    """Read a ``.gltf`` or ``.glb`` file and every buffer it uses (see the module docstring)."""
+def read_asset(path: str | os.PathLike, *, allow_external: bool = False,
+               limits: LoadLimits | None = None) -> GltfAsset:
+    """Read a ``.gltf`` or ``.glb`` file (a regular file) and every buffer it uses (see the module
+    docstring). ``limits`` : budgets for the later decoding (defaults of :mod:`ies_bake.guards`)."""
     p = os.fspath(path)
     try:
-        data = Path(p).read_bytes()
+        data = read_regular(p)
     except OSError as e:
         raise GltfError(p, None, f"cannot read the file: {e.strerror or e}") from None
     return parse_asset(data, path=p, base_dir=os.path.dirname(os.path.abspath(p)),
-                       allow_external=allow_external)
+                       allow_external=allow_external, limits=limits)
 
 
 def parse_asset(data: bytes, *, path: str | None = None, base_dir: str = ".",
-                allow_external: bool = False) -> GltfAsset:
-    """Parse glTF JSON or GLB bytes; relative URIs resolve against ``base_dir``."""
+                allow_external: bool = False, limits: LoadLimits | None = None) -> GltfAsset:
+    """Parse glTF JSON or GLB bytes; relative URIs resolve against ``base_dir``. Everything the
+    baked-scene writer will copy is validated here too (:mod:`ies_bake.scene.gltf_check`)."""
     bin_chunk = None
     if data[:4] == GLB_MAGIC:
         container = "glb"
@@ -230,8 +242,12 @@ def parse_asset(data: bytes, *, path: str | None = None, base_dir: str = ".",
     doc = _parse_json(json_bytes, path)
     _check_header(doc, path)
     buffers = _load_buffers(doc, path, base_dir, allow_external, bin_chunk, container)
-    return GltfAsset(path=path, json=doc, buffers=buffers, base_dir=base_dir,
-                     allow_external=allow_external, container=container)
+    asset = GltfAsset(path=path, json=doc, buffers=buffers, base_dir=base_dir,
+                      allow_external=allow_external, container=container, limits=limits or LoadLimits())
+    from .gltf_check import check_document  # it builds on the accessor reader, which imports this module
+
+    check_document(asset)
+    return asset
 
 
 def _split_glb(data: bytes, path) -> tuple[bytes, bytes | None]:
@@ -340,8 +356,9 @@ def _load_buffers(doc, path, base_dir, allow_external, bin_chunk, container) -> 
                                            "EXT_meshopt_compression is not supported")
             raise GltfError(path, pointer_join(ptr, "uri"),
                             "required property is missing (only buffer 0 of a GLB may use the BIN chunk)")
+        # Read byteLength bytes at most: a file far larger than its buffer costs nothing extra.
         data = _read_uri(b["uri"], path=path, base_dir=base_dir, allow_external=allow_external,
-                         pointer=pointer_join(ptr, "uri"))
+                         pointer=pointer_join(ptr, "uri"), max_bytes=n)
         if len(data) < n:
             raise GltfError(path, ptr, f"byteLength is {n} but its uri holds only {len(data)} bytes")
         out.append(data[:n])
@@ -402,13 +419,14 @@ def resolve_uri_path(uri: Any, *, path, base_dir: str, allow_external: bool, poi
     return Path(target)
 
 
-def _read_uri(uri: Any, *, path, base_dir: str, allow_external: bool, pointer: str) -> bytes:
+def _read_uri(uri: Any, *, path, base_dir: str, allow_external: bool, pointer: str,
+              max_bytes: int | None = None) -> bytes:
     if isinstance(uri, str) and uri[:5].lower() == "data:":
         return decode_data_uri(uri, path=path, pointer=pointer)[1]
     local = resolve_uri_path(uri, path=path, base_dir=base_dir, allow_external=allow_external,
                              pointer=pointer)
-    try:
-        return local.read_bytes()
+    try:  # regular files only: a FIFO or a device would block or never end
+        return read_regular(local, max_bytes)
     except OSError as e:
         raise GltfError(path, pointer, f"cannot read {uri!r}: {e.strerror or e}") from None
 

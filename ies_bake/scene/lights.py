@@ -7,6 +7,8 @@ import urllib.parse
 import numpy as np
 
 from ..errors import GltfError, IESParseError
+from ..guards import ies_byte_limit
+from ..photometry.constants import MAX_CANDELA
 from ..photometry.lm63_read import read_ies
 from ..photometry.profile import IESProfile, isotropic_profile, make_profile
 from .accessors import buffer_view_bytes
@@ -53,15 +55,24 @@ def ies_profile(asset: GltfAsset, i: int, warnings: list[str]) -> IESProfile:
         label = f"bufferView {k}"
     else:
         uri = entry["uri"]
-        data = asset.read_uri(uri, ptr + "/uri")
+        data = asset.read_uri(uri, ptr + "/uri", max_bytes=ies_byte_limit(asset.limits.max_ies_values) + 1)
         label = "data URI" if uri[:5].lower() == "data:" else urllib.parse.unquote(uri)
     try:
-        profile = read_ies(data, name=label)
+        profile = read_ies(data, name=label, max_values=asset.limits.max_ies_values)
     except IESParseError as e:
         where = f" line {e.line}" if e.line is not None else ""
         raise GltfError(path, ptr, f"IES profile {label!r}{where}: {e.reason}") from None
     warnings.extend(f"{ptr}: {w}" for w in profile.warnings)
     return profile
+
+
+def check_multiplier(path, pointer: str, multiplier: float, profile: IESProfile) -> None:
+    """GltfError at ``pointer``/multiplier when the node's ``multiplier`` times the profile's peak
+    intensity exceeds MAX_CANDELA (1e15 cd): beyond that the float32 lux overflow to infinity."""
+    peak = float(np.max(profile.candela)) * profile.scale if profile.candela.size else 0.0
+    if not (multiplier * peak <= MAX_CANDELA):
+        raise GltfError(path, pointer + "/multiplier", f"multiplier {multiplier:g} x peak intensity {peak:g} cd "
+                                                       f"is not plausible (limit {MAX_CANDELA:g} cd)")
 
 
 def spot_profile(intensity: float, inner: float, outer: float, *, name: str | None = None) -> IESProfile:
@@ -99,6 +110,9 @@ def punctual_profile(asset: GltfAsset, i: int, warnings: list[str]):
     if color.max() > 1.0:
         multiplier = float(color.max())
         color = color / multiplier
+    if not (intensity * multiplier <= MAX_CANDELA):
+        raise GltfError(path, ptr + "/intensity", f"peak intensity {intensity:g} cd x colour {multiplier:g} "
+                                                  f"is not plausible (limit {MAX_CANDELA:g} cd)")
     if "range" in entry:
         rng = get_number(path, entry, "range", ptr)
         if rng <= 0:
@@ -108,7 +122,7 @@ def punctual_profile(asset: GltfAsset, i: int, warnings: list[str]):
         warnings.append(f"{ptr}: directional lights are not supported (ies_bake bakes point sources); skipped")
         return None, color, multiplier
     if kind == "point":
-        return isotropic_profile(intensity), color, multiplier
+        return _profile_at(path, ptr, lambda: isotropic_profile(intensity)), color, multiplier
     sptr = ptr + "/spot"
     spot = as_object(path, entry.get("spot", {}), sptr)
     inner = get_number(path, spot, "innerConeAngle", sptr, 0.0, minimum=0.0)
@@ -117,7 +131,17 @@ def punctual_profile(asset: GltfAsset, i: int, warnings: list[str]):
         raise GltfError(path, sptr + "/innerConeAngle", f"must be less than outerConeAngle ({inner} >= {outer})")
     if not (0.0 < outer <= math.pi / 2 + 1e-9):
         raise GltfError(path, sptr + "/outerConeAngle", f"must be in (0, pi/2], found {outer}")
-    return spot_profile(intensity, inner, min(outer, math.pi / 2), name=f"KHR_lights_punctual light {i}"), color, multiplier
+    profile = _profile_at(path, ptr, lambda: spot_profile(intensity, inner, min(outer, math.pi / 2),
+                                                         name=f"KHR_lights_punctual light {i}"))
+    return profile, color, multiplier
+
+
+def _profile_at(path, ptr: str, make) -> IESProfile:
+    """``make()``, with a profile error re-raised at the light's file and JSON pointer."""
+    try:
+        return make()
+    except IESParseError as e:
+        raise GltfError(path, ptr, e.reason) from None
 
 
 def light_list(asset: GltfAsset, ext: str) -> list:

@@ -68,6 +68,42 @@ def _triangles(idx: np.ndarray, mode: int) -> np.ndarray:
     return tri[keep]
 
 
+def declared_triangles(asset: GltfAsset, m: int) -> int:
+    """Triangles mesh ``m`` declares (from accessor counts, nothing decoded); malformed parts
+    count 0 here and raise their own error when the mesh is decoded."""
+    doc = asset.json
+    mesh = doc["meshes"][m] if 0 <= m < len(doc.get("meshes", [])) else {}
+    total = 0
+    for prim in mesh.get("primitives", []) if isinstance(mesh.get("primitives"), list) else []:
+        if not isinstance(prim, dict) or not isinstance(prim.get("attributes"), dict):
+            continue
+        mode = prim.get("mode", 4)
+        key = prim.get("indices", prim["attributes"].get("POSITION"))
+        if mode not in (4, 5, 6) or not isinstance(key, int) or not 0 <= key < len(doc.get("accessors", [])):
+            continue
+        count = accessor_info(asset, key).count
+        total += count // 3 if mode == 4 else max(count - 2, 0)
+    return total
+
+
+def check_triangle_budget(asset: GltfAsset, visited) -> None:
+    """GltfError before any instance is built when the nodes of the scene (``visited``, from
+    scene_nodes) instance more world triangles than ``asset.limits.max_triangles``."""
+    per_mesh: dict[int, int] = {}
+    total = 0
+    for node_index, _ in visited:
+        m = asset.json["nodes"][node_index].get("mesh")
+        if not isinstance(m, int) or isinstance(m, bool):
+            continue
+        if m not in per_mesh:
+            per_mesh[m] = declared_triangles(asset, m)
+        total += per_mesh[m]
+        if total > asset.limits.max_triangles:
+            raise GltfError(asset.path, f"/nodes/{node_index}",
+                            f"the scene's mesh instances up to this node declare {total} world triangles, over the "
+                            f"limit of {asset.limits.max_triangles}; raise it with --max-triangles")
+
+
 def decode_mesh(asset: GltfAsset, m: int, uv_set: int, warnings: list[str]) -> list[Primitive]:
     path, doc = asset.path, asset.json
     mptr = f"/meshes/{m}"
@@ -219,6 +255,13 @@ def _weights(asset: GltfAsset, node_index: int, m: int, n_targets: int) -> np.nd
 
 def mesh_instance(asset: GltfAsset, node_index: int, world: np.ndarray, m: int, prims: list[Primitive],
               name: str, warnings: list[str]) -> Instance | None:
+    triangles = sum(int(p.triangles.shape[0]) for p in prims)
+    total = asset.world_triangles + triangles
+    if total > asset.limits.max_triangles:  # before the world-space copies are allocated
+        raise GltfError(asset.path, f"/nodes/{node_index}",
+                        f"instancing mesh {m} ({triangles} triangles) brings the scene to {total} world triangles, "
+                        f"over the limit of {asset.limits.max_triangles}; raise it with --max-triangles")
+    asset.world_triangles = total
     a = world[:3, :3]
     det = float(np.linalg.det(a))
     if abs(det) <= _SINGULAR_RTOL * float(np.prod(np.linalg.norm(a, axis=0))) or not np.isfinite(det):

@@ -31,6 +31,16 @@ _FORMAT = b"ies_bake-uvgen-v1"
 _MEMO: dict[str, list["ChartedPrimitive"]] = {}
 _MEMO_MAX = 64
 
+#: Seconds xatlas may run for one mesh (about 15 s per 100k triangles); $IES_BAKE_XATLAS_TIMEOUT overrides.
+XATLAS_TIMEOUT = float(os.environ.get("IES_BAKE_XATLAS_TIMEOUT") or 900.0)
+#: Largest |coordinate| (mesh-local metres) handed to xatlas; 1000 km is beyond any baked scene.
+MAX_EXTENT = 1e6
+
+
+class UVGenerationError(RuntimeError):
+    """xatlas cannot chart a mesh (bad geometry, an xatlas failure or its time bound)."""
+
+
 #: Pack options: atlas resolution (texels) and chart padding (texels of that resolution).
 DEFAULT_RESOLUTION = 1024
 DEFAULT_PADDING = 4
@@ -121,7 +131,8 @@ def _store(path: Path, parts: list[ChartedPrimitive]) -> None:
         pass  # a read-only cache only costs the regeneration next time
 
 
-def _run_xatlas(primitives, resolution: int, padding: int) -> list[ChartedPrimitive]:
+def _xatlas_here(primitives, resolution: int, padding: int) -> list[ChartedPrimitive]:
+    """xatlas in this process (no time bound); see :func:`_run_xatlas`."""
     import xatlas
 
     atlas = xatlas.Atlas()
@@ -142,6 +153,66 @@ def _run_xatlas(primitives, resolution: int, padding: int) -> list[ChartedPrimit
     return out
 
 
+def _xatlas_child(conn, primitives, resolution: int, padding: int) -> None:
+    """Entry point of the xatlas subprocess: sends ("ok", parts) or ("error", reason)."""
+    try:
+        conn.send(("ok", _xatlas_here(primitives, resolution, padding)))
+    except Exception as e:  # reported to the parent, which raises UVGenerationError
+        conn.send(("error", f"{type(e).__name__}: {e}"))
+    finally:
+        conn.close()
+
+
+def _run_xatlas(primitives, resolution: int, padding: int, timeout: float | None = None) -> list[ChartedPrimitive]:
+    """xatlas in a child process that is killed after ``timeout`` seconds (default
+    :data:`XATLAS_TIMEOUT`): on some inputs xatlas fails an internal assertion and then loops
+    forever while its memory grows, which no thread of this process could stop."""
+    import multiprocessing
+
+    timeout = XATLAS_TIMEOUT if timeout is None else float(timeout)
+    method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+    ctx = multiprocessing.get_context(method)
+    recv, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_xatlas_child, args=(send, primitives, resolution, padding), daemon=True)
+    proc.start()
+    send.close()
+    try:
+        ready = recv.poll(timeout)
+        message = recv.recv() if ready else None
+    except EOFError:  # the child died (a crash or an out-of-memory kill) without an answer
+        message = ("error", f"the xatlas process ended with exit status {proc.join(5) or proc.exitcode}")
+    finally:
+        if proc.is_alive():
+            proc.kill()
+        proc.join()
+        recv.close()
+    if message is None:
+        raise UVGenerationError(f"xatlas did not finish within {timeout:g} s (set IES_BAKE_XATLAS_TIMEOUT "
+                                "to allow longer)")
+    kind, value = message
+    if kind != "ok":
+        raise UVGenerationError(value)
+    return value
+
+
+def check_geometry(primitives) -> None:
+    """UVGenerationError unless the positions are finite, within :data:`MAX_EXTENT` metres of the
+    origin, and some triangle has an area (xatlas asserts, then spins, on such input)."""
+    area = 0.0
+    for k, (pos, tri) in enumerate(primitives):
+        p = np.asarray(pos, np.float64)
+        if not np.isfinite(p).all():
+            raise UVGenerationError(f"primitive {k} has non-finite positions")
+        if p.size and float(np.abs(p).max()) > MAX_EXTENT:
+            raise UVGenerationError(f"primitive {k} reaches {float(np.abs(p).max()):g} m from the mesh origin, "
+                                    f"beyond the {MAX_EXTENT:g} m xatlas is given")
+        if tri.size:
+            a, b, c = (p[tri[:, i]] for i in range(3))
+            area += float(np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
+    if not area > 0.0:
+        raise UVGenerationError("every triangle has zero area; there is nothing to chart")
+
+
 def generate_lightmap_uvs(primitives: Sequence[tuple[np.ndarray, np.ndarray]], *,
                           resolution: int = DEFAULT_RESOLUTION, padding: int = DEFAULT_PADDING,
                           cache_dir: str | os.PathLike | None = None, use_cache: bool = True) -> list[ChartedPrimitive]:
@@ -150,10 +221,12 @@ def generate_lightmap_uvs(primitives: Sequence[tuple[np.ndarray, np.ndarray]], *
     primitives : sequence of (positions (n, 3) float32 metres, mesh-local; triangles (m, 3) uint32)
     Returns one :class:`ChartedPrimitive` per input primitive. ``cache_dir`` defaults to
     :func:`default_cache_dir`; ``use_cache=False`` bypasses both the memo and the disk cache.
-    Raises RuntimeError when xatlas fails.
+    Raises :class:`UVGenerationError` (a RuntimeError) for geometry xatlas cannot chart (see
+    :func:`check_geometry`), when xatlas fails, or when it runs past :data:`XATLAS_TIMEOUT`.
     """
     prims = [(np.ascontiguousarray(p, np.float32).reshape(-1, 3), np.ascontiguousarray(t, np.uint32).reshape(-1, 3))
              for p, t in primitives]
+    check_geometry(prims)
     if not use_cache:
         return _run_xatlas(prims, resolution, padding)
     key = cache_key(prims, resolution, padding)
