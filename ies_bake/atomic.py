@@ -21,11 +21,15 @@ def replacing(path):
     try:
         yield Path(tmp)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         try:
             os.unlink(tmp)
         except OSError:
             pass
+        if isinstance(e, OSError) and not isinstance(e, FileNotFoundError):
+            # A full disk (ENOSPC), a file-size limit (EFBIG) or a read-only file system: name the
+            # file the user asked for, not the temporary one.
+            raise OSError(e.errno, e.strerror or str(e), str(path)) from None
         raise
 
 

@@ -34,7 +34,10 @@ from .device.limits import PAIR_BUDGET, RAY_BATCH
 from .device.pack import pack_lights
 from .device.runner import pooled_runner
 from .layout import bands, lightmap_size, tiles
+from .errors import BakeError
+from .guards import MIB, LIGHTMAP_BYTES_PER_TEXEL, LoadLimits
 from .outputs.dilate import dilate
+from .outputs.finite import check_lightmap
 from .outputs.report import bake_report, lux_stats
 from .scene.build import load_scene
 from .scene.model import Scene
@@ -120,6 +123,7 @@ class _Lightmap:
         np.clip(self.cov, 0.0, 1.0, out=self.cov)
         img = self.img.reshape(self.H, self.W, 3)
         cov = self.cov.reshape(self.H, self.W)
+        check_lightmap(self.inst.name, irradiance=img, coverage=cov)
         with run.stages("dilate"):
             out = dilate(img, cov, run.settings.padding)
         c = self.counts
@@ -204,6 +208,18 @@ def _bake_tile(run: _Run, tex, a: int, b: int, starts: np.ndarray, img: np.ndarr
         cov[texel] = e[:, 3]
 
 
+def _check_lightmap_budget(scene, sizes, settings: BakeSettings) -> None:
+    """BakeError before anything is baked when the lightmaps would need more host memory than
+    ``settings.max_lightmap_mb`` (LIGHTMAP_BYTES_PER_TEXEL per texel, every instance together)."""
+    texels = sum(w * h for w, h in sizes)
+    need = texels * LIGHTMAP_BYTES_PER_TEXEL
+    if need > settings.max_lightmap_mb * MIB:
+        raise BakeError(getattr(scene, "path", None), None,
+                        f"{len(sizes)} lightmaps of {texels:,} texels in all need about {need / MIB:,.0f} MiB, "
+                        f"over the budget of {settings.max_lightmap_mb} MiB; lower --resolution / --texel-density "
+                        "or raise the budget with --max-lightmap-mb")
+
+
 def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None = None) -> BakeResult:
     """Bake direct irradiance lightmaps.
 
@@ -220,7 +236,9 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
     if not isinstance(scene, Scene):
         with stages("load"):
             scene = load_scene(scene, uv_set=settings.uv_set, generate_uvs=settings.generate_uvs,
-                               allow_external=settings.allow_external)
+                               allow_external=settings.allow_external, limits=LoadLimits.from_settings(settings))
+    sizes = [lightmap_size(inst, settings) for inst in scene.instances]
+    _check_lightmap_budget(scene, sizes, settings)
 
     # One helper thread takes the single-threaded work that can overlap the main thread's: the
     # BVH build while the profiles are resampled, the kernels built and the first band
@@ -250,7 +268,6 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
             if settings.device != "numpy":
                 runner = exits.enter_context(pooled_runner(settings.device))
             backend = make_backend(pack, settings.device, runner=runner)
-        sizes = [lightmap_size(inst, settings) for inst in scene.instances]
         band_source = bands(scene, sizes, settings, stages, helper)
         first = next(band_source, None)              # rasterised here, while the helper builds the BVH
         eps = settings.shadow_bias

@@ -11,12 +11,15 @@ Exit status: 0 success, 2 bad input or options (one line on stderr, no traceback
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from pathlib import Path
+import signal
+import sys
+import warnings
 
 from . import __version__
-from .errors import IesBakeError
+from .errors import IesBakeError, printable
+from .outputs.finite import dumps
+from .preflight import check_output_folder
 from .settings import BakeSettings
 
 
@@ -49,6 +52,19 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
                    help=f"octahedral grid size the IES profiles are resampled to (default {d.profile_resolution})")
     p.add_argument("--no-previews", action="store_true", help="do not write PNG previews")
     p.add_argument("--json", action="store_true", help="print report.json to stdout")
+    p.add_argument("--max-decoded-mb", type=int, default=d.max_decoded_mb, metavar="MB",
+                   help=f"budget of decoded glTF accessor data (default {d.max_decoded_mb} MiB)")
+    p.add_argument("--max-triangles", type=int, default=d.max_triangles, metavar="N",
+                   help=f"budget of world triangles, all instances together (default {d.max_triangles:,})")
+    p.add_argument("--max-lightmap-mb", type=int, default=d.max_lightmap_mb, metavar="MB",
+                   help=f"budget of lightmap memory, 32 bytes a texel (default {d.max_lightmap_mb} MiB)")
+    _add_ies_limit(p)
+
+
+def _add_ies_limit(p: argparse.ArgumentParser) -> None:
+    d = BakeSettings()
+    p.add_argument("--max-ies-values", type=int, default=d.max_ies_values, metavar="N",
+                   help=f"largest IES candela table accepted, values (default {d.max_ies_values:,})")
 
 
 def _settings_from(args, *, default_density: float | None = None, **extra) -> BakeSettings:
@@ -63,6 +79,8 @@ def _settings_from(args, *, default_density: float | None = None, **extra) -> Ba
         inside_rays=args.inside_rays, shadows=not args.no_shadows, shadow_bias=args.shadow_bias,
         device=args.device, tile_size=args.tile_size, threads=args.threads,
         profile_resolution=args.profile_resolution, half=args.half, previews=not args.no_previews,
+        max_decoded_mb=args.max_decoded_mb, max_triangles=args.max_triangles,
+        max_lightmap_mb=args.max_lightmap_mb, max_ies_values=args.max_ies_values,
         **extra,
     )
 
@@ -95,6 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("file")
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.add_argument("--plot", metavar="OUT.png", help="write the polar candela diagram (C0-C180, C90-C270)")
+    _add_ies_limit(q)
 
     sub.add_parser("devices", help="list OpenCL devices")
     return parser
@@ -111,7 +130,7 @@ def _print_bake_summary(report: dict, out: Path) -> None:
     print(f"  {report['pairs']:,} texel-light pairs, {culled:.1f}% culled before tracing, "
           f"{report['rays']:,} shadow rays; {s.get('total', 0):.2f} s")
     for w in report.get("warnings", []):
-        print(f"  warning: {w}")
+        print(f"  warning: {printable(w)}")
     outs = report.get("outputs", {})
     if outs.get("gltf"):
         print(f"  baked scene: {outs['gltf']}")
@@ -124,10 +143,11 @@ def _cmd_bake(args) -> int:
 
     settings = _settings_from(args, uv_set=args.uv_set, generate_uvs=args.generate_uvs,
                               allow_external=args.allow_external)
+    check_output_folder(args.output)      # a read-only or full output folder fails now, not after the bake
     result = bake(args.scene, settings, progress=None)
     report = write_outputs(result, args.output)
     if args.json:
-        print(json.dumps(report, indent=2))
+        print(dumps(report))
     else:
         _print_bake_summary(report, Path(args.output))
     return 0
@@ -136,9 +156,11 @@ def _cmd_bake(args) -> int:
 def _cmd_demo(args) -> int:
     from .demo import run_demo
 
-    report = run_demo(args.output, _settings_from(args, default_density=DEMO_TEXEL_DENSITY))
+    settings = _settings_from(args, default_density=DEMO_TEXEL_DENSITY)
+    check_output_folder(args.output)
+    report = run_demo(args.output, settings)
     if args.json:
-        print(json.dumps(report, indent=2))
+        print(dumps(report))
     else:
         print(f"demo scene: {report['outputs']['scene']} (profiles in {report['outputs']['profiles']}/)")
         _print_bake_summary(report, Path(args.output))
@@ -149,13 +171,13 @@ def _cmd_ies_info(args) -> int:
     from .photometry import read_ies
     from .photometry.report import describe, format_text, plot_polar
 
-    profile = read_ies(args.file)
+    profile = read_ies(args.file, max_values=args.max_ies_values)
     desc = describe(profile)
     if args.plot:
         plot_polar(profile, args.plot)
         desc["plot"] = str(args.plot)
     if args.json:
-        print(json.dumps(desc, indent=2))
+        print(dumps(desc, args.file))
     else:
         print(format_text(desc))
         if args.plot:
@@ -177,14 +199,21 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     handlers = {"bake": _cmd_bake, "demo": _cmd_demo, "ies": _cmd_ies_info, "devices": _cmd_devices}
+    if hasattr(signal, "SIGXFSZ"):
+        # Past `ulimit -f` a write then fails with EFBIG (reported below) instead of killing the process.
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     try:
-        return handlers[args.command](args)
+        with warnings.catch_warnings():
+            # numpy's RuntimeWarnings (overflow, invalid value) are not the user's to read: every
+            # result is checked for NaN and infinity before it is written.
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return handlers[args.command](args)
     except IesBakeError as exc:
         print(f"ies-bake: error: {exc}", file=sys.stderr)
         return 2
-    except OSError as exc:  # missing / unreadable input or output paths are the user's to fix
+    except OSError as exc:  # missing / unreadable inputs, full disks, read-only or size-limited outputs
         where = f"{exc.filename}: " if exc.filename else ""
-        print(f"ies-bake: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        print(f"ies-bake: error: {printable(where)}{printable(exc.strerror or exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("ies-bake: interrupted", file=sys.stderr)
@@ -192,8 +221,8 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # a bug: one line unless --debug
         if args.debug:
             raise
-        print(f"ies-bake: internal error: {type(exc).__name__}: {exc} (rerun with --debug for the traceback)",
-              file=sys.stderr)
+        print(f"ies-bake: internal error: {type(exc).__name__}: {printable(exc)} (rerun with --debug for the "
+              "traceback)", file=sys.stderr)
         return 1
 
 

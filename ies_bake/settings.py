@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 from .errors import BakeError
+from .guards import DEFAULT_MAX_DECODED_MB, DEFAULT_MAX_IES_VALUES, DEFAULT_MAX_LIGHTMAP_MB, DEFAULT_MAX_TRIANGLES
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,16 @@ class BakeSettings:
           Generate lightmap UVs with xatlas where the chosen set is missing.
       allow_external : bool
           Allow URIs outside the asset's folder (never the network).
+
+    Budgets (checked before the memory is allocated; see :mod:`ies_bake.guards`):
+      max_decoded_mb : int
+          MiB of glTF accessor data decoded, all accessors together.
+      max_triangles : int
+          World triangles, every mesh instance together.
+      max_lightmap_mb : int
+          MiB of host memory for the lightmaps (32 bytes per texel, every instance together).
+      max_ies_values : int
+          Candela values of one IES table (files above 32 bytes per allowed value are not read).
     """
 
     resolution: int | None = None
@@ -85,6 +96,10 @@ class BakeSettings:
     uv_set: int = 1
     generate_uvs: bool = False
     allow_external: bool = False
+    max_decoded_mb: int = DEFAULT_MAX_DECODED_MB
+    max_triangles: int = DEFAULT_MAX_TRIANGLES
+    max_lightmap_mb: int = DEFAULT_MAX_LIGHTMAP_MB
+    max_ies_values: int = DEFAULT_MAX_IES_VALUES
 
     def __post_init__(self):
         def bad(name, why):
@@ -112,6 +127,10 @@ class BakeSettings:
             bad("profile_resolution", f"must be in 8..2048, got {self.profile_resolution}")
         if self.uv_set not in (0, 1):
             bad("uv_set", f"must be 0 or 1, got {self.uv_set}")
+        for name in ("max_decoded_mb", "max_triangles", "max_lightmap_mb", "max_ies_values"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                bad(name, f"must be an integer >= 1, got {v!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -40,6 +40,9 @@ def kernel_source() -> str:
 
 
 def _cl():
+    from ..preflight import ensure_pocl_cache
+
+    ensure_pocl_cache()  # before PoCL loads: an unwritable cache means no device, a tiny ulimit -f an abort
     try:
         import pyopencl as cl
     except ImportError as exc:  # optional piece: fail late and loudly with the original error

@@ -18,6 +18,7 @@ any error (AcademySoftwareFoundation/openexr#1929), so every channel is made C-c
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import errno
 import json
 import os
 import re
@@ -97,8 +98,15 @@ def write_exr(path, rgb, alpha=None, *, half: bool = False, attributes: dict | N
     header.update(_encode_attributes(attributes or {}))
 
     with atomic.replacing(path) as tmp:
-        with OpenEXR.File(header, channels) as f:
-            f.write(str(tmp))
+        try:
+            with OpenEXR.File(header, channels) as f:
+                f.write(str(tmp))
+        except OSError:
+            raise
+        except Exception as e:  # the bindings raise a bare RuntimeError for ENOSPC / EFBIG
+            raise OSError(errno.EIO, f"cannot write the OpenEXR file ({e})", str(path)) from None
+        with open(tmp, "rb") as f:  # on disk before the rename, like every other output
+            os.fsync(f.fileno())
 
 
 def _encode_attributes(attributes: dict) -> dict:

@@ -1,7 +1,6 @@
 """The outputs stage: EXR per instance, previews, baked glTF and report.json, each written atomically."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 import time
 from typing import TYPE_CHECKING
@@ -9,6 +8,7 @@ from typing import TYPE_CHECKING
 from .. import __version__, atomic
 from ..scene.gltf_baked import write_baked_gltf
 from .exr import write_exr
+from .finite import check_result, dumps
 from .preview import write_previews
 
 if TYPE_CHECKING:
@@ -20,6 +20,8 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None)
     and ``OUT/report.json``; every file goes to a temporary name first and is renamed into place.
     Returns the report with an ``outputs`` section listing the paths written."""
     out = Path(out_dir)
+    check_result(result)                      # no NaN or infinity reaches a file
+    dumps(result.report, out / "report.json")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     settings = result.settings
@@ -53,6 +55,6 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None)
     rpath = out / "report.json"
     written["report"] = str(rpath)
     report["outputs"] = written
-    atomic.write_text(rpath, json.dumps(report, indent=2))
+    atomic.write_text(rpath, dumps(report, rpath))
     result.report = report
     return report
