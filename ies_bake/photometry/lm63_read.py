@@ -244,7 +244,7 @@ def _parse(data: bytes, path, max_values: int = DEFAULT_MAX_IES_VALUES) -> IESPr
     keywords: list[tuple[str, str]] = []
     labels: list[str] = []
     tilt_index = None
-    n_lines = 0
+    n_lines = 1  # the first line, already read
     for idx, line, after in (line_iter if version_line is not None else itertools.chain([first], line_iter)):
         n_lines = idx + 1
         m = _TILT_LINE.match(line)
