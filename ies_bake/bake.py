@@ -38,7 +38,7 @@ from .errors import BakeError
 from .guards import MIB, LIGHTMAP_BYTES_PER_TEXEL, LoadLimits
 from .outputs.dilate import dilate
 from .outputs.finite import check_lightmap
-from .outputs.report import bake_report, lux_stats
+from .outputs.report import bake_report, light_entries, lux_stats
 from .scene.build import load_scene
 from .scene.model import Scene
 from .settings import BakeSettings
@@ -97,6 +97,8 @@ class _Run:
     tile_limit: int
     stages: Stages
     bar: object | None
+    on_lightmap: object | None = None     # callable(InstanceResult, lights) -> InstanceResult, see bake()
+    light_info: list = field(default_factory=list)
     totals: dict = field(default_factory=lambda: {"pairs": 0, "pairs_culled": 0, "rays": 0, "inside_rays": 0,
                                                   "samples": 0, "invalid_samples": 0, "tiles": 0})
 
@@ -140,7 +142,7 @@ def _bake_bands(run: _Run, scene, sizes, bands) -> list:
     for i, r0, r1, tex in bands:
         if current is None or current.index != i:
             if current is not None:
-                results.append(current.finish(run))
+                results.append(_handed_on(run, current.finish(run)))
             current = _Lightmap(i, scene.instances[i], *sizes[i])
         current.counts["overlap"] += int(tex.overlap_samples)
         with run.stages("tiles"):
@@ -150,8 +152,16 @@ def _bake_bands(run: _Run, scene, sizes, bands) -> list:
         if run.bar is not None:
             run.bar.update((r1 - r0) * current.W)
     if current is not None:
-        results.append(current.finish(run))
+        results.append(_handed_on(run, current.finish(run)))
     return results
+
+
+def _handed_on(run: _Run, result: InstanceResult) -> InstanceResult:
+    """The result kept for the BakeResult: ``run.on_lightmap``'s (e.g. written and its arrays
+    dropped, so finished lightmaps do not pile up in memory) or the result itself."""
+    if run.on_lightmap is None:
+        return result
+    return run.on_lightmap(result, run.light_info)
 
 
 def _bake_tile(run: _Run, tex, a: int, b: int, starts: np.ndarray, img: np.ndarray, cov: np.ndarray,
@@ -220,13 +230,18 @@ def _check_lightmap_budget(scene, sizes, settings: BakeSettings) -> None:
                         "or raise the budget with --max-lightmap-mb")
 
 
-def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None = None) -> BakeResult:
+def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None = None,
+         on_lightmap=None) -> BakeResult:
     """Bake direct irradiance lightmaps.
 
     scene : a :class:`ies_bake.scene.Scene`, or a path to a .gltf/.glb (loaded with the settings'
-            uv_set / generate_uvs / allow_external).
+            uv_set / generate_uvs / allow_external and budgets).
     settings : :class:`BakeSettings` (defaults if None).
     progress : show a tqdm bar on stderr; None = only when stderr is a terminal.
+    on_lightmap : optional ``callable(InstanceResult, lights) -> InstanceResult``, called as each
+            instance's lightmap is finished (``lights``: the report's light list); what it returns
+            is kept in the result. :class:`ies_bake.outputs.write.LightmapWriter` writes the files
+            there and drops the arrays, so memory holds one finished lightmap, not all of them.
 
     Returns a :class:`BakeResult`; nothing is written (see :func:`write_outputs`).
     """
@@ -263,6 +278,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
                 return grid_cache[key]
 
             pack = pack_lights(scene.lights, grid_for)
+            light_info = light_entries(scene, pack) if on_lightmap is not None else []
         with stages("kernel_build"):
             runner = None
             if settings.device != "numpy":
@@ -288,7 +304,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
         except ImportError:  # progress is a nicety; the bake does not depend on it
             bar = None
         run = _Run(settings, backend, vis, eps, L, max(S * S, min(settings.tile_size, PAIR_BUDGET // max(L, 1))),
-                   stages, bar)
+                   stages, bar, on_lightmap, light_info)
         results = _bake_bands(run, scene, sizes, itertools.chain([first] if first else [], band_source))
         kernel_times, reused = {}, False
         if runner is not None:     # read before the runner goes back to the pool

@@ -139,13 +139,14 @@ def _print_bake_summary(report: dict, out: Path) -> None:
 
 def _cmd_bake(args) -> int:
     from .bake import bake
-    from .outputs.write import write_outputs
+    from .outputs.write import LightmapWriter, write_outputs
 
     settings = _settings_from(args, uv_set=args.uv_set, generate_uvs=args.generate_uvs,
                               allow_external=args.allow_external)
     check_output_folder(args.output)      # a read-only or full output folder fails now, not after the bake
-    result = bake(args.scene, settings, progress=None)
-    report = write_outputs(result, args.output)
+    writer = LightmapWriter(args.output, settings)   # each lightmap goes to disk as soon as it is baked
+    result = bake(args.scene, settings, progress=None, on_lightmap=writer)
+    report = write_outputs(result, args.output, streamed=writer)
     if args.json:
         print(dumps(report))
     else:

@@ -511,3 +511,35 @@ def test_xatlas_runs_under_a_time_bound():
     assert not [p for p in multiprocessing.active_children() if p.is_alive()]
     parts = uvgen._run_xatlas([(pos, tri.astype(np.uint32))], 256, 2, timeout=120)
     assert np.array_equal(pos[parts[0].vmapping[parts[0].triangles]], pos[tri])
+
+
+def test_streamed_lightmaps_are_written_as_baked_and_not_kept(tmp_path):
+    from ies_bake.outputs.exr import read_exr
+    from ies_bake.outputs.write import LightmapWriter
+
+    quads = [instance(unit_uv_quad(f"q{k}", (2.0 * k, 0, 0), (1, 0, 0), (0, 1, 0)), name=f"q{k}", node=k)
+             for k in range(6)]
+    s = make_scene(quads, [light(isotropic_profile(100.0), (5.0, 0.5, 1.0))])
+    st = BakeSettings(resolution=256, samples=1, device="numpy", previews=False, shadows=False, inside_rays=0)
+    peaks = {}
+    for mode in ("keep", "stream"):
+        out = tmp_path / mode
+        writer = LightmapWriter(out, st) if mode == "stream" else None
+        tracemalloc.start()
+        try:
+            res = bake(s, st, on_lightmap=writer)
+            peaks[mode] = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+        write_outputs(res, out, streamed=writer)
+        if mode == "stream":
+            assert all(r.irradiance is None and r.coverage is None for r in res.instances)
+            assert sorted(writer.written) == [f"q{k}" for k in range(6)]
+    for k in range(6):
+        a, b = read_exr(tmp_path / "keep" / f"q{k}.exr"), read_exr(tmp_path / "stream" / f"q{k}.exr")
+        assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.alpha, b.alpha)
+        assert a.attributes["lights"] == b.attributes["lights"]
+    keep, stream = (json.loads((tmp_path / m / "report.json").read_text()) for m in ("keep", "stream"))
+    assert keep["instances"] == stream["instances"] and keep["lights"] == stream["lights"]
+    # kept: six dilated (256, 256, 3) + coverage (256, 256) float32 maps = 6 x 1 MiB; streamed: none
+    assert peaks["keep"] - peaks["stream"] > 4 * (1 << 20), peaks

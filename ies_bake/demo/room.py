@@ -136,7 +136,7 @@ def run_demo(out_dir, settings=None) -> dict:
     (with ``outputs.scene`` the .glb written and ``outputs.profiles`` the folder of its profiles)."""
     from .. import atomic
     from ..bake import bake
-    from ..outputs.write import write_outputs
+    from ..outputs.write import LightmapWriter, write_outputs
     from ..settings import BakeSettings
     from .profiles import DEMO_PROFILES, profile_dir
 
@@ -147,7 +147,9 @@ def run_demo(out_dir, settings=None) -> dict:
     (out / "profiles").mkdir(exist_ok=True)
     for name in DEMO_PROFILES:
         atomic.write_bytes(out / "profiles" / name, (profile_dir() / name).read_bytes())
-    result = bake(scene_path, settings or BakeSettings())
-    report = write_outputs(result, out, scene_name="demo_room")
+    settings = settings or BakeSettings()
+    writer = LightmapWriter(out, settings)      # finished lightmaps go to disk, not into memory
+    result = bake(scene_path, settings, on_lightmap=writer)
+    report = write_outputs(result, out, scene_name="demo_room", streamed=writer)
     report["outputs"]["profiles"] = str(out / "profiles")
     return report

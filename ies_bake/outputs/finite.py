@@ -28,6 +28,8 @@ def check_lightmap(name: str, **arrays) -> None:
 def check_result(result) -> None:
     """Check every instance's arrays (irradiance, coverage, layers) of a bake result."""
     for r in result.instances:
+        if r.irradiance is None:  # written and checked while the bake ran (LightmapWriter)
+            continue
         layers = {f"layer {k!r}": v for k, v in (r.layers or {}).items()}
         check_lightmap(r.name, irradiance=r.irradiance, coverage=r.coverage, **layers)
 

@@ -22,9 +22,9 @@ def lux_stats(img: np.ndarray, cov: np.ndarray) -> dict:
     }
 
 
-def bake_report(scene, settings, pack, results, totals, eps, backend, kernel_times, reused, stages, t_start,
-                c_start) -> dict:
-    """The report dict of a finished bake (timings up to now)."""
+def light_entries(scene, pack) -> list:
+    """The report's ``lights`` list (also stored in every EXR header): name, node, multiplier,
+    colour, position (m), profile and emitted flux (lm) and whether it was culled (never packed)."""
     packed = set(int(i) for i in pack.source_index)
     lights = []
     for i, l in enumerate(scene.lights):
@@ -36,6 +36,13 @@ def bake_report(scene, settings, pack, results, totals, eps, backend, kernel_tim
             "emitted_flux_lm": flux * float(l.multiplier) * float(np.mean(l.color)),
             "culled": i not in packed,
         })
+    return lights
+
+
+def bake_report(scene, settings, pack, results, totals, eps, backend, kernel_times, reused, stages, t_start,
+                c_start) -> dict:
+    """The report dict of a finished bake (timings up to now)."""
+    lights = light_entries(scene, pack)
     report = {
         "tool": "ies_bake", "version": __version__,
         "scene": scene.path,
