@@ -113,7 +113,7 @@ def test_failed_write_leaves_no_file_and_keeps_the_old_one(tmp_path, monkeypatch
             raise RuntimeError("disk full")
 
     monkeypatch.setattr(OpenEXR, "File", Exploding)
-    with pytest.raises(RuntimeError, match="disk full"):
+    with pytest.raises(OSError, match="disk full"):
         write_exr(target, rgb)
     assert not target.exists()
     assert os.listdir(tmp_path) == []
@@ -121,7 +121,7 @@ def test_failed_write_leaves_no_file_and_keeps_the_old_one(tmp_path, monkeypatch
     write_exr(target, rgb)
     before = target.read_bytes()
     monkeypatch.setattr(OpenEXR, "File", Exploding)
-    with pytest.raises(RuntimeError):
+    with pytest.raises(OSError):
         write_exr(target, rgb * 2)
     assert target.read_bytes() == before
     assert os.listdir(tmp_path) == ["lm.exr"]
