@@ -153,46 +153,61 @@ def _xatlas_here(primitives, resolution: int, padding: int) -> list[ChartedPrimi
     return out
 
 
-def _xatlas_child(conn, primitives, resolution: int, padding: int) -> None:
-    """Entry point of the xatlas subprocess: sends ("ok", parts) or ("error", reason)."""
+def _pack_arrays(arrays: dict) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def child_main() -> None:
+    """The xatlas child process (``python -c "...child_main()"``): reads the primitives and options
+    as an .npz on stdin, writes the charted primitives as an .npz on stdout (exit 0), or the
+    reason on stderr (exit 1)."""
     try:
-        conn.send(("ok", _xatlas_here(primitives, resolution, padding)))
+        with np.load(io.BytesIO(sys.stdin.buffer.read()), allow_pickle=False) as z:
+            n = int(z["count"])
+            prims = [(z[f"pos{i}"], z[f"tri{i}"]) for i in range(n)]
+            resolution, padding = int(z["resolution"]), int(z["padding"])
+        parts = _xatlas_here(prims, resolution, padding)
     except Exception as e:  # reported to the parent, which raises UVGenerationError
-        conn.send(("error", f"{type(e).__name__}: {e}"))
-    finally:
-        conn.close()
+        sys.stderr.write(f"{type(e).__name__}: {e}")
+        sys.exit(1)
+    out = {"count": np.array(len(parts))}
+    for i, p in enumerate(parts):
+        out[f"vmapping{i}"], out[f"triangles{i}"], out[f"uvs{i}"] = p.vmapping, p.triangles, p.uvs
+    sys.stdout.buffer.write(_pack_arrays(out))
 
 
 def _run_xatlas(primitives, resolution: int, padding: int, timeout: float | None = None) -> list[ChartedPrimitive]:
-    """xatlas in a child process that is killed after ``timeout`` seconds (default
+    """xatlas in a child interpreter that is killed after ``timeout`` seconds (default
     :data:`XATLAS_TIMEOUT`): on some inputs xatlas fails an internal assertion and then loops
-    forever while its memory grows, which no thread of this process could stop."""
-    import multiprocessing
+    forever while its memory grows, which no thread of this process could stop. A plain
+    subprocess (not multiprocessing), so the caller's ``__main__`` is never re-imported."""
+    import subprocess
 
     timeout = XATLAS_TIMEOUT if timeout is None else float(timeout)
-    method = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
-    ctx = multiprocessing.get_context(method)
-    recv, send = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_xatlas_child, args=(send, primitives, resolution, padding), daemon=True)
-    proc.start()
-    send.close()
-    try:
-        ready = recv.poll(timeout)
-        message = recv.recv() if ready else None
-    except EOFError:  # the child died (a crash or an out-of-memory kill) without an answer
-        message = ("error", f"the xatlas process ended with exit status {proc.join(5) or proc.exitcode}")
-    finally:
-        if proc.is_alive():
+    payload = {"count": np.array(len(primitives)), "resolution": np.array(resolution), "padding": np.array(padding)}
+    for i, (pos, tri) in enumerate(primitives):
+        payload[f"pos{i}"], payload[f"tri{i}"] = pos, tri
+    cmd = [sys.executable, "-c", "from ies_bake.scene.uvgen import child_main; child_main()"]
+    with subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE) as proc:
+        try:
+            out, err = proc.communicate(_pack_arrays(payload), timeout=timeout)
+        except subprocess.TimeoutExpired:
             proc.kill()
-        proc.join()
-        recv.close()
-    if message is None:
-        raise UVGenerationError(f"xatlas did not finish within {timeout:g} s (set IES_BAKE_XATLAS_TIMEOUT "
-                                "to allow longer)")
-    kind, value = message
-    if kind != "ok":
-        raise UVGenerationError(value)
-    return value
+            proc.communicate()
+            raise UVGenerationError(f"xatlas did not finish within {timeout:g} s (set IES_BAKE_XATLAS_TIMEOUT "
+                                    "to allow longer)") from None
+        except BaseException:  # Ctrl-C: never leave the child spinning
+            proc.kill()
+            raise
+    if proc.returncode != 0:
+        reason = err.decode("utf-8", "replace").strip().splitlines()
+        raise UVGenerationError(reason[-1] if reason else f"the xatlas process ended with exit status "
+                                                          f"{proc.returncode}")
+    with np.load(io.BytesIO(out), allow_pickle=False) as z:
+        return [ChartedPrimitive(z[f"vmapping{i}"].astype(np.uint32), z[f"triangles{i}"].astype(np.uint32),
+                                 z[f"uvs{i}"].astype(np.float32)) for i in range(int(z["count"]))]
 
 
 def check_geometry(primitives) -> None:
