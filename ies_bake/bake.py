@@ -36,8 +36,11 @@ from .device.pack import pack_lights
 from .device.runner import pooled_runner
 from .indirect import gather_indirect
 from .layout import bands, lightmap_size, tiles
+from .errors import BakeError
+from .guards import MIB, LIGHTMAP_BYTES_PER_TEXEL, LoadLimits
 from .outputs.dilate import dilate
-from .outputs.report import bake_report, lux_stats
+from .outputs.finite import check_lightmap
+from .outputs.report import bake_report, light_entries, lux_stats
 from .progress import phase
 from .scene.build import load_scene
 from .scene.model import Scene
@@ -97,6 +100,8 @@ class _Run:
     tile_limit: int
     stages: Stages
     bar: object | None
+    on_lightmap: object | None = None     # callable(InstanceResult, info) -> InstanceResult, see bake()
+    light_info: dict = field(default_factory=dict)    # {"lights": report light list, "uv_set": int}
     totals: dict = field(default_factory=lambda: {"pairs": 0, "pairs_culled": 0, "rays": 0, "inside_rays": 0,
                                                   "samples": 0, "invalid_samples": 0, "tiles": 0})
 
@@ -125,6 +130,7 @@ class _Lightmap:
         np.clip(self.cov, 0.0, 1.0, out=self.cov)
         img = self.img.reshape(self.H, self.W, 3)
         cov = self.cov.reshape(self.H, self.W)
+        check_lightmap(self.inst.name, irradiance=img, coverage=cov)
         with run.stages("dilate"):
             out = dilate(img, cov, run.settings.padding)
         c = self.counts
@@ -141,7 +147,7 @@ def _bake_bands(run: _Run, scene, sizes, bands) -> list:
     for i, r0, r1, tex in bands:
         if current is None or current.index != i:
             if current is not None:
-                results.append(current.finish(run))
+                results.append(_handed_on(run, current.finish(run)))
             current = _Lightmap(i, scene.instances[i], *sizes[i])
         current.counts["overlap"] += int(tex.overlap_samples)
         with run.stages("tiles"):
@@ -151,8 +157,16 @@ def _bake_bands(run: _Run, scene, sizes, bands) -> list:
         if run.bar is not None:
             run.bar.update((r1 - r0) * current.W)
     if current is not None:
-        results.append(current.finish(run))
+        results.append(_handed_on(run, current.finish(run)))
     return results
+
+
+def _handed_on(run: _Run, result: InstanceResult) -> InstanceResult:
+    """The result kept for the BakeResult: ``run.on_lightmap``'s (e.g. written and its arrays
+    dropped, so finished lightmaps do not pile up in memory) or the result itself."""
+    if run.on_lightmap is None:
+        return result
+    return run.on_lightmap(result, run.light_info)
 
 
 def _bake_tile(run: _Run, tex, a: int, b: int, starts: np.ndarray, lm: _Lightmap) -> None:
@@ -228,15 +242,33 @@ def _close_built(job) -> None:
         job.result().close()
 
 
-def bake(scene, settings: BakeSettings | None = None, *, progress=None) -> BakeResult:
+def _check_lightmap_budget(scene, sizes, settings: BakeSettings) -> None:
+    """BakeError before anything is baked when the lightmaps would need more host memory than
+    ``settings.max_lightmap_mb`` (LIGHTMAP_BYTES_PER_TEXEL per texel, every instance together)."""
+    texels = sum(w * h for w, h in sizes)
+    need = texels * LIGHTMAP_BYTES_PER_TEXEL
+    if need > settings.max_lightmap_mb * MIB:
+        raise BakeError(getattr(scene, "path", None), None,
+                        f"{len(sizes)} lightmaps of {texels:,} texels in all need about {need / MIB:,.0f} MiB, "
+                        f"over the budget of {settings.max_lightmap_mb} MiB; lower --resolution / --texel-density "
+                        "or raise the budget with --max-lightmap-mb")
+
+
+def bake(scene, settings: BakeSettings | None = None, *, progress=None,
+         on_lightmap=None) -> BakeResult:
     """Bake direct irradiance lightmaps.
 
     scene : a :class:`ies_bake.scene.Scene`, or a path to a .gltf/.glb (loaded with the settings'
-            uv_set / generate_uvs / allow_external).
+            uv_set / generate_uvs / allow_external and budgets).
     settings : :class:`BakeSettings` (defaults if None).
     progress : show a tqdm bar on stderr; None = only when stderr is a terminal. Or a tqdm-like
                bar the caller owns (the CLI's one bar over load, bake and write): the bake shows
                its load and texel phases on it (:func:`ies_bake.progress.phase`) and leaves it open.
+    on_lightmap : optional ``callable(InstanceResult, info) -> InstanceResult``, called as each
+            instance's lightmap is finished (after the bounces, when there are any; ``info``:
+            ``{"lights": the report's light list, "uv_set": the baked TEXCOORD set}``); what it returns
+            is kept in the result. :class:`ies_bake.outputs.write.LightmapWriter` writes the files
+            there and drops the arrays, so memory holds one finished lightmap, not all of them.
 
     Returns a :class:`BakeResult`; nothing is written (see :func:`write_outputs`).
     """
@@ -248,9 +280,11 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None) -> BakeR
         phase(shared_bar, "loading", 1, "scene")
         with stages("load"):
             scene = load_scene(scene, uv_set=settings.uv_set, generate_uvs=settings.generate_uvs,
-                               allow_external=settings.allow_external)
+                               allow_external=settings.allow_external, limits=LoadLimits.from_settings(settings))
         if shared_bar is not None:
             shared_bar.update(1)
+    sizes = [lightmap_size(inst, settings) for inst in scene.instances]
+    _check_lightmap_budget(scene, sizes, settings)
 
     # One helper thread takes the single-threaded work that can overlap the main thread's: the
     # BVH build while the profiles are resampled, the kernels built and the first band
@@ -276,13 +310,13 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None) -> BakeR
                 return grid_cache[key]
 
             pack = pack_lights(scene.lights, grid_for)
+            light_info = light_entries(scene, pack) if on_lightmap is not None else []
         with stages("kernel_build"):
             runner = None
             if settings.device != "numpy":
                 runner = exits.enter_context(pooled_runner(settings.device))
             backend = make_backend(pack, settings.device, runner=runner)
             exits.callback(backend.close)
-        sizes = [lightmap_size(inst, settings) for inst in scene.instances]
         band_source = bands(scene, sizes, settings, stages, helper)
         first = next(band_source, None)              # rasterised here, while the helper builds the BVH
         vis = None
@@ -299,13 +333,19 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None) -> BakeR
             bar = tqdm(total=sum(w * h for w, h in sizes), unit="texel", unit_scale=True, desc="baking",
                        disable=(None if progress is None else not progress), leave=False)
             exits.callback(bar.close)
+        # with bounces every direct map is still needed by the gathers: they are handed on after
+        hand_on = on_lightmap if settings.bounces == 0 else None
         run = _Run(settings, backend, vis, float(settings.shadow_bias or 0.0), L,
                    max(S * S, min(settings.tile_size, PAIR_BUDGET // max(L, 1))), stages,
-                   shared_bar if shared_bar is not None else bar)
+                   shared_bar if shared_bar is not None else bar, hand_on,
+                   {"lights": light_info, "uv_set": int(scene.uv_set)})
         results = _bake_bands(run, scene, sizes, itertools.chain([first] if first else [], band_source))
         indirect = None
         if settings.bounces > 0:       # bounced light on top of the finished direct maps
             indirect = gather_indirect(scene, results, settings, vis, runner, None, stages)
+            if on_lightmap is not None:
+                run.on_lightmap = on_lightmap
+                results = [_handed_on(run, r) for r in results]
         kernel_times, reused = {}, False
         if runner is not None:     # read before the runner goes back to the pool
             kernel_times = {"build": runner.times.build_seconds, **runner.times.kernel_seconds}

@@ -13,12 +13,15 @@ Exit status: 0 success, 2 bad input or options (one line on stderr, no traceback
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from pathlib import Path
+import signal
+import sys
+import warnings
 
 from . import __version__
-from .errors import IesBakeError
+from .errors import IesBakeError, printable
+from .outputs.finite import dumps
+from .preflight import check_output_folder
 from .settings import BakeSettings
 
 
@@ -67,6 +70,19 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
                    help=f"gather indirect light on a 1/F lightmap per axis, 1..16 (default {d.indirect_scale})")
     p.add_argument("--no-previews", action="store_true", help="do not write PNG previews")
     p.add_argument("--json", action="store_true", help="print report.json to stdout")
+    p.add_argument("--max-decoded-mb", type=int, default=d.max_decoded_mb, metavar="MB",
+                   help=f"budget of decoded glTF accessor data (default {d.max_decoded_mb} MiB)")
+    p.add_argument("--max-triangles", type=int, default=d.max_triangles, metavar="N",
+                   help=f"budget of world triangles, all instances together (default {d.max_triangles:,})")
+    p.add_argument("--max-lightmap-mb", type=int, default=d.max_lightmap_mb, metavar="MB",
+                   help=f"budget of lightmap memory, 32 bytes a texel (default {d.max_lightmap_mb} MiB)")
+    _add_ies_limit(p)
+
+
+def _add_ies_limit(p: argparse.ArgumentParser) -> None:
+    d = BakeSettings()
+    p.add_argument("--max-ies-values", type=int, default=d.max_ies_values, metavar="N",
+                   help=f"largest IES candela table accepted, values (default {d.max_ies_values:,})")
 
 
 def _settings_from(args, *, default_density: float | None = None, default_bounces: int = 0,
@@ -86,6 +102,8 @@ def _settings_from(args, *, default_density: float | None = None, default_bounce
         bounces=default_bounces if args.bounces is None else args.bounces, indirect_rays=(args.indirect_rays if args.indirect_rays is not None
                                                       else default_rays or d.indirect_rays),
         indirect_scale=args.indirect_scale,
+        max_decoded_mb=args.max_decoded_mb, max_triangles=args.max_triangles,
+        max_lightmap_mb=args.max_lightmap_mb, max_ies_values=args.max_ies_values,
         **extra,
     )
 
@@ -122,9 +140,11 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("file")
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.add_argument("--plot", metavar="OUT.png", help="write the polar candela diagram (C0-C180, C90-C270)")
+    _add_ies_limit(q)
     q = isub.add_parser("convert", help="convert between IES LM-63 (.ies) and EULUMDAT (.ldt)")
     q.add_argument("input", help="an IES or EULUMDAT file (format read from the content)")
     q.add_argument("output", help="OUT.ies (LM-63-2002) or OUT.ldt (EULUMDAT)")
+    _add_ies_limit(q)
 
     sub.add_parser("devices", help="list OpenCL devices")
     return parser
@@ -141,7 +161,7 @@ def _print_bake_summary(report: dict, out: Path) -> None:
     print(f"  {report['pairs']:,} texel-light pairs, {culled:.1f}% culled before tracing, "
           f"{report['rays']:,} shadow rays; bake {s.get('total', 0):.2f} s, write {s.get('write', 0):.2f} s")
     for w in report.get("warnings", []):  # on stderr, once each: stdout stays the summary
-        print(f"  warning: {w}", file=sys.stderr)
+        print(f"  warning: {printable(w)}", file=sys.stderr)
     outs = report.get("outputs", {})
     if outs.get("gltf"):
         print(f"  baked scene: {outs['gltf']}")
@@ -152,15 +172,14 @@ def _cmd_bake(args) -> int:
     import time
 
     from .bake import bake
-    from .outputs.folder import check_target
-    from .outputs.write import write_outputs
+    from .outputs.write import LightmapWriter, write_outputs
     from .progress import make_bar, phase
     from .scene.mesh_formats import check_scene_format, load_mesh_scene
 
     settings = _settings_from(args, uv_set=args.uv_set, generate_uvs=args.generate_uvs,
                               allow_external=args.allow_external)
     kind = check_scene_format(args.scene, args.lights)     # fail before any work
-    check_target(args.output)
+    check_output_folder(args.output)      # a foreign, read-only or full output folder fails now
     bar = make_bar()
     try:
         scene, load_s = args.scene, None
@@ -171,17 +190,18 @@ def _cmd_bake(args) -> int:
             load_s = time.perf_counter() - t0
             if bar is not None:
                 bar.update(1)
-        result = bake(scene, settings, progress=bar)
-        if load_s is not None:    # loaded here, not by bake(): count it as the bake's load stage
-            sec = result.report["seconds"]
-            sec["load"] = sec.get("load", 0.0) + load_s
-            sec["total"] = sec.get("total", 0.0) + load_s
-        report = write_outputs(result, args.output, progress=bar)
+        with LightmapWriter(args.output, settings) as writer:   # finished lightmaps go to disk at once
+            result = bake(scene, settings, progress=bar, on_lightmap=writer)
+            if load_s is not None:    # loaded here, not by bake(): count it as the bake's load stage
+                sec = result.report["seconds"]
+                sec["load"] = sec.get("load", 0.0) + load_s
+                sec["total"] = sec.get("total", 0.0) + load_s
+            report = write_outputs(result, args.output, progress=bar, streamed=writer)
     finally:
         if bar is not None:
             bar.close()
     if args.json:
-        print(json.dumps(report, indent=2))
+        print(dumps(report))
     else:
         _print_bake_summary(report, Path(args.output))
     return 0
@@ -191,6 +211,7 @@ def _cmd_demo(args) -> int:
     from .demo import run_demo
     from .progress import make_bar
 
+    check_output_folder(args.output)
     bar = make_bar()
     try:
         report = run_demo(args.output, _settings_from(args, default_density=DEMO_TEXEL_DENSITY,
@@ -200,7 +221,7 @@ def _cmd_demo(args) -> int:
         if bar is not None:
             bar.close()
     if args.json:
-        print(json.dumps(report, indent=2))
+        print(dumps(report))
     else:
         print(f"demo scene: {report['outputs']['scene']} (profiles in {report['outputs']['profiles']}/)")
         _print_bake_summary(report, Path(args.output))
@@ -219,10 +240,10 @@ def _cmd_ies_convert(args) -> int:
     suffix = Path(args.output).suffix.lower()
     if suffix not in writers:
         raise BakeError(args.output, None, f"unknown output format {suffix or '(no suffix)'!r}: expected .ies or .ldt")
-    profile = read_profile(args.input)
+    profile = read_profile(args.input, max_values=args.max_ies_values)
     writers[suffix](profile, args.output)
     for w in profile.warnings:
-        print(f"  warning: {w}", file=sys.stderr)
+        print(f"  warning: {printable(w)}", file=sys.stderr)
     print(f"{args.input} -> {args.output}: {profile.total_flux():.1f} lm")
     return 0
 
@@ -231,13 +252,13 @@ def _cmd_ies_info(args) -> int:
     from .photometry import read_profile
     from .photometry.report import describe, format_text, plot_polar
 
-    profile = read_profile(args.file)
+    profile = read_profile(args.file, max_values=args.max_ies_values)
     desc = describe(profile)
     if args.plot:
         plot_polar(profile, args.plot)
         desc["plot"] = str(args.plot)
     if args.json:
-        print(json.dumps(desc, indent=2))
+        print(dumps(desc, args.file))
     else:
         print(format_text(desc))
         if args.plot:
@@ -259,14 +280,21 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     handlers = {"bake": _cmd_bake, "demo": _cmd_demo, "ies": _cmd_ies, "devices": _cmd_devices}
+    if hasattr(signal, "SIGXFSZ"):
+        # Past `ulimit -f` a write then fails with EFBIG (reported below) instead of killing the process.
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     try:
-        return handlers[args.command](args)
+        with warnings.catch_warnings():
+            # numpy's RuntimeWarnings (overflow, invalid value) are not the user's to read: every
+            # result is checked for NaN and infinity before it is written.
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return handlers[args.command](args)
     except IesBakeError as exc:
         print(f"ies-bake: error: {exc}", file=sys.stderr)
         return 2
-    except OSError as exc:  # missing / unreadable input or output paths are the user's to fix
+    except OSError as exc:  # missing / unreadable inputs, full disks, read-only or size-limited outputs
         where = f"{exc.filename}: " if exc.filename else ""
-        print(f"ies-bake: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        print(f"ies-bake: error: {printable(where)}{printable(exc.strerror or exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("ies-bake: interrupted", file=sys.stderr)
@@ -274,8 +302,8 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # a bug: one line unless --debug
         if args.debug:
             raise
-        print(f"ies-bake: internal error: {type(exc).__name__}: {exc} (rerun with --debug for the traceback)",
-              file=sys.stderr)
+        print(f"ies-bake: internal error: {type(exc).__name__}: {printable(exc)} (rerun with --debug for the "
+              "traceback)", file=sys.stderr)
         return 1
 
 

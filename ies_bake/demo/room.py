@@ -163,20 +163,23 @@ def run_demo(out_dir, settings=None, *, progress=None) -> dict:
 
     from ..bake import bake
     from ..outputs.folder import check_target
-    from ..outputs.write import write_outputs
+    from ..outputs.write import LightmapWriter, write_outputs
     from ..settings import BakeSettings
     from .profiles import DEMO_PROFILES, profile_dir
 
     out = check_target(out_dir)            # before the bake: a bad -o fails at once
     with tempfile.TemporaryDirectory(prefix="ies_bake-demo-") as tmp:
         built = build_demo_scene(Path(tmp) / "demo_room.glb")
-        result = bake(built, settings or BakeSettings(bounces=3, indirect_rays=128), progress=progress)
-        # the scene and its profiles are part of the set (so `ies-bake ies info` can be tried on
-        # them); the report names the scene where it ends up
-        extra = {"demo_room.glb": built.read_bytes()}
-        extra.update({f"profiles/{name}": (profile_dir() / name).read_bytes() for name in DEMO_PROFILES})
-        result.scene.path = str(out / "demo_room.glb")
-        result.report["scene"] = result.scene.path
-        report = write_outputs(result, out, scene_name="demo_room", extra=extra, progress=progress)
+        settings = settings or BakeSettings(bounces=3, indirect_rays=128)
+        with LightmapWriter(out, settings) as writer:      # finished lightmaps go to disk at once
+            result = bake(built, settings, progress=progress, on_lightmap=writer)
+            # the scene and its profiles are part of the set (so `ies-bake ies info` can be tried
+            # on them); the report names the scene where it ends up
+            extra = {"demo_room.glb": built.read_bytes()}
+            extra.update({f"profiles/{name}": (profile_dir() / name).read_bytes() for name in DEMO_PROFILES})
+            result.scene.path = str(out / "demo_room.glb")
+            result.report["scene"] = result.scene.path
+            report = write_outputs(result, out, scene_name="demo_room", extra=extra, progress=progress,
+                                   streamed=writer)
     report["outputs"]["profiles"] = str(out / "profiles")
     return report

@@ -23,11 +23,9 @@ def lux_stats(img: np.ndarray, cov: np.ndarray) -> dict:
     }
 
 
-def bake_report(scene, settings, pack, results, totals, shadow_bias, backend, kernel_times, reused, stages,
-                t_start, c_start) -> dict:
-    """The report dict of a finished bake (timings up to now). Light positions are world metres
-    (the scene frame's float64 origin added back); ``shadow_bias_m`` is the user's fixed shadow
-    bias, or None where every ray was offset by its own error bound."""
+def light_entries(scene, pack) -> list:
+    """The report's ``lights`` list (also stored in every EXR header): name, node, multiplier,
+    colour, position (m), profile and emitted flux (lm) and whether it was culled (never packed)."""
     packed = set(int(i) for i in pack.source_index)
     origin = np.asarray(getattr(scene, "origin", np.zeros(3)), np.float64)
     lights = []
@@ -40,12 +38,27 @@ def bake_report(scene, settings, pack, results, totals, shadow_bias, backend, ke
             "emitted_flux_lm": flux * float(l.multiplier) * float(np.mean(l.color)),
             "culled": i not in packed,
         })
+    return lights
+
+
+def instance_entries(results) -> list:
+    """The report's ``instances`` list: name, node, EXR name, size and the per-instance stats."""
+    return [{"name": r.name, "node": int(r.node), "exr": f"{r.name}.exr", "width": r.width,
+             "height": r.height, **r.stats} for r in results]
+
+
+def bake_report(scene, settings, pack, results, totals, shadow_bias, backend, kernel_times, reused, stages,
+                t_start, c_start) -> dict:
+    """The report dict of a finished bake (timings up to now). Light positions are world metres
+    (the scene frame's float64 origin added back); ``shadow_bias_m`` is the user's fixed shadow
+    bias, or None where every ray was offset by its own error bound."""
+    origin = np.asarray(getattr(scene, "origin", np.zeros(3)), np.float64)
+    lights = light_entries(scene, pack)
     report = {
         "tool": "ies_bake", "version": __version__,
         "scene": scene.path,
         "scene_origin_m": [float(x) for x in origin],
-        "instances": [{"name": r.name, "node": int(r.node), "exr": f"{r.name}.exr", "width": r.width,
-                       "height": r.height, **r.stats} for r in results],
+        "instances": instance_entries(results),
         "lights": lights,
         "lights_culled": len(scene.lights) - pack.count,
         "pairs": totals["pairs"], "pairs_culled": totals["pairs_culled"],

@@ -10,13 +10,22 @@ glTF copies from the input (textures, IES) are renamed if they would land on any
 Speed: each instance's EXR and previews are one job on a thread pool (OpenEXR's ZIP and Pillow's
 zlib release the GIL), and OpenEXR compresses blocks of scanlines on its own threads too; the
 tone-mapped PNG uses zlib level 1 (see :mod:`.preview`). Nothing is written twice.
+
+Streaming: a :class:`LightmapWriter` passed to the bake writes each instance's files the moment
+its lightmap is finished, into a spill folder beside OUT, and drops the arrays, so a bake of many
+instances holds one finished lightmap at a time; :func:`write_outputs` then moves those files into
+the set (one rename each, same file system), so OUT still changes as one unit.
+
+Nothing non-finite is ever written: a NaN or infinity in a lightmap or in the report is a
+:class:`~ies_bake.errors.BakeError` (:mod:`.finite`), raised before OUT changes.
 """
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-import json
 import os
 from pathlib import Path
+import shutil
+import tempfile
 import time
 from typing import TYPE_CHECKING, Mapping
 
@@ -24,8 +33,10 @@ from .. import __version__, atomic
 from ..progress import phase
 from ..scene.gltf_baked import write_baked_gltf
 from .exr import write_exr
+from .finite import check_lightmap, check_result, dumps
 from .folder import MARKER, OutputFolder
 from .preview import lux_png, tonemap_png
+from .report import instance_entries
 
 if TYPE_CHECKING:
     from ..bake import BakeResult
@@ -60,22 +71,104 @@ def plan_names(instance_names, taken=()) -> list[tuple[str, str, str]]:
     return plan
 
 
+def _write_instance(folder: Path, names: tuple[str, str, str], r, settings, info: dict) -> tuple[float, float]:
+    """Write instance result ``r``'s EXR and (with ``settings.previews``) its two PNGs into
+    ``folder`` under ``names`` (exr, png, lux png); ``info``: ``lights`` and ``uv_set`` for the EXR
+    header. Returns the seconds spent on the EXR and on the previews."""
+    exr, png, lux = names
+    t = time.perf_counter()
+    write_exr(folder / exr, r.irradiance, r.coverage, half=settings.half, layers=r.layers, attributes={
+        "units": "lux (lm/m^2) per channel; A = texel coverage",
+        "version": __version__,
+        "instance": r.name,
+        "node": int(r.node),
+        "settings": settings.to_dict(),
+        "uv_set": info["uv_set"],
+        "lights": info["lights"],
+    })
+    te = time.perf_counter()
+    if settings.previews:
+        atomic.write_bytes(folder / png, tonemap_png(r.irradiance, r.coverage))
+        atomic.write_bytes(folder / lux, lux_png(r.name, r.irradiance, r.coverage))
+    return te - t, time.perf_counter() - te
+
+
+class LightmapWriter:
+    """``with LightmapWriter(out, settings) as w:`` ``bake(..., on_lightmap=w)`` then
+    ``write_outputs(..., streamed=w)``: each finished lightmap's files are written at once into a
+    spill folder beside ``out`` and the result is kept without its arrays (``irradiance`` and
+    ``coverage`` None, no layers). Leaving the block removes the spill folder (whatever
+    write_outputs did not take)."""
+
+    def __init__(self, out_dir, settings):
+        self.out = Path(os.path.realpath(os.fspath(out_dir)))
+        self.settings = settings
+        self.spill: Path | None = None
+        self.files: dict[str, tuple[str, str, str]] = {}     # instance name -> spilled file names
+        self.written: list[str] = []                          # every instance streamed, in order
+
+    def __enter__(self) -> "LightmapWriter":
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        self.spill = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.spill-", dir=self.out.parent))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.spill is not None:
+            shutil.rmtree(self.spill, ignore_errors=True)
+
+    def __call__(self, r, info: dict):
+        from ..bake import InstanceResult
+
+        if self.spill is None:
+            raise RuntimeError("use LightmapWriter as a context manager (with LightmapWriter(...) as w)")
+        check_lightmap(r.name, irradiance=r.irradiance, coverage=r.coverage,
+                       **{f"layer {k!r}": v for k, v in (r.layers or {}).items()})
+        # instance names are unique and file-safe (scene.model.safe_name); write_outputs renames
+        # the files should they collide with another output
+        names = (f"{r.name}.exr", f"{r.name}.png", f"{r.name}.lux.png")
+        try:
+            _write_instance(self.spill, names, r, self.settings, info)
+        except OSError as e:      # name the file the user will look for, not the spill folder's
+            where = str(e.filename or "").replace(str(self.spill), str(self.out)) or str(self.out / names[0])
+            raise OSError(e.errno, e.strerror or str(e), where) from None
+        self.files[r.name] = names
+        self.written.append(r.name)
+        return InstanceResult(r.name, r.node, r.width, r.height, None, None, r.stats, {})
+
+    def take(self, name: str, names: tuple[str, str, str], folder: Path) -> bool:
+        """Move instance ``name``'s spilled files into ``folder`` under ``names``; False if it was
+        not streamed."""
+        spilled = self.files.pop(name, None)
+        if spilled is None:
+            return False
+        for src, dst in zip(spilled, names):
+            if (self.spill / src).exists():
+                os.replace(self.spill / src, folder / dst)
+        return True
+
+
 def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None,
-                  extra: Mapping[str, bytes] | None = None, progress=None) -> dict:
+                  extra: Mapping[str, bytes] | None = None, progress=None,
+                  streamed: LightmapWriter | None = None) -> dict:
     """Write ``OUT/<instance>.exr`` (R, G, B lux, A coverage), previews, ``OUT/<scene>.baked.gltf``
     and ``OUT/report.json`` as one unit replacing OUT (module docstring).
 
     extra : relative ``/``-separated name -> bytes, further files of the set (the demo's scene
         and profiles). progress : a tqdm-like bar (see :mod:`ies_bake.progress`), counted in files.
+    streamed : the :class:`LightmapWriter` the bake handed its lightmaps to: their files are moved
+        into the set instead of written.
     Returns the report, with ``seconds.write`` (wall seconds from here to report.json, every EXR,
     PNG and glTF fsynced) and an ``outputs`` section listing the final paths.
     Raises BakeError when OUT is a file or a non-empty folder ies_bake did not write.
     """
+    check_result(result)                      # no NaN or infinity reaches a file
     t0 = time.perf_counter()
     c0 = time.process_time()
     settings = result.settings
     report = dict(result.report)
     scene = result.scene
+    # the set that was baked (bake_report); a hand-built result falls back to its scene / settings
+    report.setdefault("uv_set", int(getattr(scene, "uv_set", settings.uv_set)))
     asset = getattr(scene, "asset", None)
     gltf_name = None
     if asset is not None:
@@ -99,23 +192,13 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None,
             atomic.write_bytes(stage / rel, data)
             _done(folder, progress)
 
+        info = {"lights": report["lights"], "uv_set": report["uv_set"]}
+
         def one(i):
-            r, (exr, png, lux) = result.instances[i], plan[i]
-            t = time.perf_counter()
-            write_exr(stage / exr, r.irradiance, r.coverage, half=settings.half, layers=r.layers, attributes={
-                "units": "lux (lm/m^2) per channel; A = texel coverage",
-                "version": __version__,
-                "instance": r.name,
-                "node": int(r.node),
-                "settings": settings.to_dict(),
-                "uv_set": report["uv_set"],
-                "lights": report["lights"],
-            })
-            te = time.perf_counter()
-            if settings.previews:
-                atomic.write_bytes(stage / png, tonemap_png(r.irradiance, r.coverage))
-                atomic.write_bytes(stage / lux, lux_png(r.name, r.irradiance, r.coverage))
-            return te - t, time.perf_counter() - te
+            r = result.instances[i]
+            if streamed is not None and streamed.take(r.name, plan[i], stage):
+                return 0.0, 0.0
+            return _write_instance(stage, plan[i], r, settings, info)
 
         workers = settings.threads or os.cpu_count() or 1
         _exr_threads(workers)
@@ -124,7 +207,7 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None,
                 times["exr"] += te
                 times["previews"] += tp
                 _done(folder, progress, 3 if settings.previews else 1)
-        instances = [dict(inst) for inst in report["instances"]]
+        instances = [dict(inst) for inst in report.get("instances") or instance_entries(result.instances)]
         for inst, (exr, png, lux) in zip(instances, plan):
             inst["exr"] = exr
             if settings.previews:
@@ -148,7 +231,7 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None,
         report["seconds"] = {**report["seconds"], "write": time.perf_counter() - t0}
         report["cpu_seconds"] = {**report.get("cpu_seconds", {}), "write": time.process_time() - c0}
         report["outputs"] = written
-        atomic.write_text(stage / REPORT, json.dumps(report, indent=2))
+        atomic.write_text(stage / REPORT, dumps(report, out / REPORT))
         _done(folder, progress)
     result.report = report
     return report

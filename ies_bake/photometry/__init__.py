@@ -28,9 +28,7 @@ and -2019. Every malformed input raises :class:`~ies_bake.errors.IESParseError` 
 """
 from __future__ import annotations
 
-import os
-
-from ..errors import ProfileError
+from ..guards import DEFAULT_MAX_IES_VALUES
 from .constants import FILE_GENERATION_TYPES, VERSIONS
 from .eulumdat import format_ldt, looks_like_ldt, read_ldt, write_ldt
 from .frames import light_from_photometric, photometric_from_light
@@ -39,27 +37,20 @@ from .lm63_read import read_ies
 from .lm63_write import format_ies, write_ies
 from .profile import IESProfile, TiltData, isotropic_profile, make_profile
 from .sanity import profile_warnings
+from .source import profile_bytes
 
 __all__ = ["VERSIONS", "FILE_GENERATION_TYPES", "TiltData", "IESProfile", "ProfileGrid", "read_ies", "write_ies",
            "format_ies", "make_profile", "read_profile", "read_ldt", "write_ldt", "format_ldt", "profile_warnings", "isotropic_profile", "photometric_from_light", "light_from_photometric",
            "octahedral_from_direction", "direction_from_octahedral"]
 
 
-def read_profile(source, *, name: str | None = None) -> IESProfile:
+def read_profile(source, *, name: str | None = None, max_values: int = DEFAULT_MAX_IES_VALUES) -> IESProfile:
     """Read an IES LM-63 or a EULUMDAT file, told apart by the content (never the file name).
 
-    source : path (str or os.PathLike) or the file's bytes; name : as for :func:`read_ies`.
-    Returns an :class:`IESProfile` (``source_format`` says which); raises ProfileError
-    (IESParseError or LDTParseError) with the file, line and reason.
+    source : path (str or os.PathLike) or the file's bytes; name, max_values : as for
+    :func:`read_ies`. Returns an :class:`IESProfile` (``source_format`` says which); raises
+    ProfileError (IESParseError or LDTParseError) with the file, line and reason.
     """
-    if isinstance(source, (bytes, bytearray, memoryview)):
-        data, label = bytes(source), name
-    else:
-        path = os.fspath(source)
-        label = name or path
-        try:
-            with open(path, "rb") as f:
-                data = f.read()
-        except OSError as e:
-            raise ProfileError(label, None, f"cannot read file: {e.strerror or e}") from None
-    return (read_ldt if looks_like_ldt(data) else read_ies)(data, name=label)
+    data, label = profile_bytes(source, name, max_values)
+    reader = read_ldt if looks_like_ldt(data) else read_ies
+    return reader(data, name=label, max_values=max_values)

@@ -42,9 +42,11 @@ import numpy as np
 
 from .. import atomic
 from ..errors import LDTParseError, ProfileError
+from ..guards import DEFAULT_MAX_IES_VALUES
 from .constants import ANGLE_TOL, MAX_CANDELA
 from .profile import IESProfile
 from .sanity import negative_candela_warning
+from .source import profile_bytes
 from .unfold import downward_flux
 from .validate import check_profile
 
@@ -136,22 +138,16 @@ def looks_like_ldt(data: bytes) -> bool:
     return all(_number(x) is not None for x in lines[1:7])
 
 
-def read_ldt(source, *, name: str | None = None) -> IESProfile:
+def read_ldt(source, *, name: str | None = None, max_values: int = DEFAULT_MAX_IES_VALUES) -> IESProfile:
     """Parse a EULUMDAT file into a Type C :class:`IESProfile` (``profile.eulumdat`` keeps the header).
 
-    source : path (str or os.PathLike) or the file's bytes. name : what to call the file in
-        messages and ``profile.path`` (default: the path; None for bytes).
+    source : path (str or os.PathLike; a regular file) or the file's bytes. name : what to call
+        the file in messages and ``profile.path`` (default: the path; None for bytes).
+        max_values : the file-size budget, as for :func:`~ies_bake.photometry.read_ies`.
     Raises LDTParseError(path, line, reason) for malformed input.
     """
-    if isinstance(source, (bytes, bytearray, memoryview)):
-        return _parse(bytes(source), name)
-    path = os.fspath(source)
-    try:
-        with open(path, "rb") as f:
-            data = f.read()
-    except OSError as e:
-        raise LDTParseError(name or path, None, f"cannot read file: {e.strerror or e}") from None
-    return _parse(data, name or path)
+    data, label = profile_bytes(source, name, max_values, LDTParseError)
+    return _parse(data, label)
 
 
 class _Lines:

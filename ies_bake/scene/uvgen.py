@@ -31,6 +31,16 @@ _FORMAT = b"ies_bake-uvgen-v1"
 _MEMO: dict[str, list["ChartedPrimitive"]] = {}
 _MEMO_MAX = 64
 
+#: Seconds xatlas may run for one mesh (about 15 s per 100k triangles); $IES_BAKE_XATLAS_TIMEOUT overrides.
+XATLAS_TIMEOUT = float(os.environ.get("IES_BAKE_XATLAS_TIMEOUT") or 900.0)
+#: Largest |coordinate| (mesh-local metres) handed to xatlas; 1000 km is beyond any baked scene.
+MAX_EXTENT = 1e6
+
+
+class UVGenerationError(RuntimeError):
+    """xatlas cannot chart a mesh (bad geometry, an xatlas failure or its time bound)."""
+
+
 #: Pack options: atlas resolution (texels) and chart padding (texels of that resolution).
 DEFAULT_RESOLUTION = 1024
 DEFAULT_PADDING = 4
@@ -121,7 +131,8 @@ def _store(path: Path, parts: list[ChartedPrimitive]) -> None:
         pass  # a read-only cache only costs the regeneration next time
 
 
-def _run_xatlas(primitives, resolution: int, padding: int) -> list[ChartedPrimitive]:
+def _xatlas_here(primitives, resolution: int, padding: int) -> list[ChartedPrimitive]:
+    """xatlas in this process (no time bound); see :func:`_run_xatlas`."""
     import xatlas
 
     atlas = xatlas.Atlas()
@@ -142,6 +153,81 @@ def _run_xatlas(primitives, resolution: int, padding: int) -> list[ChartedPrimit
     return out
 
 
+def _pack_arrays(arrays: dict) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def child_main() -> None:
+    """The xatlas child process (``python -c "...child_main()"``): reads the primitives and options
+    as an .npz on stdin, writes the charted primitives as an .npz on stdout (exit 0), or the
+    reason on stderr (exit 1)."""
+    try:
+        with np.load(io.BytesIO(sys.stdin.buffer.read()), allow_pickle=False) as z:
+            n = int(z["count"])
+            prims = [(z[f"pos{i}"], z[f"tri{i}"]) for i in range(n)]
+            resolution, padding = int(z["resolution"]), int(z["padding"])
+        parts = _xatlas_here(prims, resolution, padding)
+    except Exception as e:  # reported to the parent, which raises UVGenerationError
+        sys.stderr.write(f"{type(e).__name__}: {e}")
+        sys.exit(1)
+    out = {"count": np.array(len(parts))}
+    for i, p in enumerate(parts):
+        out[f"vmapping{i}"], out[f"triangles{i}"], out[f"uvs{i}"] = p.vmapping, p.triangles, p.uvs
+    sys.stdout.buffer.write(_pack_arrays(out))
+
+
+def _run_xatlas(primitives, resolution: int, padding: int, timeout: float | None = None) -> list[ChartedPrimitive]:
+    """xatlas in a child interpreter that is killed after ``timeout`` seconds (default
+    :data:`XATLAS_TIMEOUT`): on some inputs xatlas fails an internal assertion and then loops
+    forever while its memory grows, which no thread of this process could stop. A plain
+    subprocess (not multiprocessing), so the caller's ``__main__`` is never re-imported."""
+    import subprocess
+
+    timeout = XATLAS_TIMEOUT if timeout is None else float(timeout)
+    payload = {"count": np.array(len(primitives)), "resolution": np.array(resolution), "padding": np.array(padding)}
+    for i, (pos, tri) in enumerate(primitives):
+        payload[f"pos{i}"], payload[f"tri{i}"] = pos, tri
+    cmd = [sys.executable, "-c", "from ies_bake.scene.uvgen import child_main; child_main()"]
+    with subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE) as proc:
+        try:
+            out, err = proc.communicate(_pack_arrays(payload), timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
+            raise UVGenerationError(f"xatlas did not finish within {timeout:g} s (set IES_BAKE_XATLAS_TIMEOUT "
+                                    "to allow longer)") from None
+        except BaseException:  # Ctrl-C: never leave the child spinning
+            proc.kill()
+            raise
+    if proc.returncode != 0:
+        reason = err.decode("utf-8", "replace").strip().splitlines()
+        raise UVGenerationError(reason[-1] if reason else f"the xatlas process ended with exit status "
+                                                          f"{proc.returncode}")
+    with np.load(io.BytesIO(out), allow_pickle=False) as z:
+        return [ChartedPrimitive(z[f"vmapping{i}"].astype(np.uint32), z[f"triangles{i}"].astype(np.uint32),
+                                 z[f"uvs{i}"].astype(np.float32)) for i in range(int(z["count"]))]
+
+
+def check_geometry(primitives) -> None:
+    """UVGenerationError unless the positions are finite, within :data:`MAX_EXTENT` metres of the
+    origin, and some triangle has an area (xatlas asserts, then spins, on such input)."""
+    area = 0.0
+    for k, (pos, tri) in enumerate(primitives):
+        p = np.asarray(pos, np.float64)
+        if not np.isfinite(p).all():
+            raise UVGenerationError(f"primitive {k} has non-finite positions")
+        if p.size and float(np.abs(p).max()) > MAX_EXTENT:
+            raise UVGenerationError(f"primitive {k} reaches {float(np.abs(p).max()):g} m from the mesh origin, "
+                                    f"beyond the {MAX_EXTENT:g} m xatlas is given")
+        if tri.size:
+            a, b, c = (p[tri[:, i]] for i in range(3))
+            area += float(np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
+    if not area > 0.0:
+        raise UVGenerationError("every triangle has zero area; there is nothing to chart")
+
+
 def generate_lightmap_uvs(primitives: Sequence[tuple[np.ndarray, np.ndarray]], *,
                           resolution: int = DEFAULT_RESOLUTION, padding: int = DEFAULT_PADDING,
                           cache_dir: str | os.PathLike | None = None, use_cache: bool = True) -> list[ChartedPrimitive]:
@@ -150,10 +236,12 @@ def generate_lightmap_uvs(primitives: Sequence[tuple[np.ndarray, np.ndarray]], *
     primitives : sequence of (positions (n, 3) float32 metres, mesh-local; triangles (m, 3) uint32)
     Returns one :class:`ChartedPrimitive` per input primitive. ``cache_dir`` defaults to
     :func:`default_cache_dir`; ``use_cache=False`` bypasses both the memo and the disk cache.
-    Raises RuntimeError when xatlas fails.
+    Raises :class:`UVGenerationError` (a RuntimeError) for geometry xatlas cannot chart (see
+    :func:`check_geometry`), when xatlas fails, or when it runs past :data:`XATLAS_TIMEOUT`.
     """
     prims = [(np.ascontiguousarray(p, np.float32).reshape(-1, 3), np.ascontiguousarray(t, np.uint32).reshape(-1, 3))
              for p, t in primitives]
+    check_geometry(prims)
     if not use_cache:
         return _run_xatlas(prims, resolution, padding)
     key = cache_key(prims, resolution, padding)
