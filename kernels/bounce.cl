@@ -67,18 +67,15 @@ kernel void gather_rays(const int n_rays, const int lk, const uint bounce, const
     float ly = r * sin(phi);
     float lz = sqrt(fmax(0.0f, 1.0f - u1));
     float nx = geo[i], ny = geo[n + i], nz = geo[2 * n + i];
-    float sg = nz >= 0.0f ? 1.0f : -1.0f;
-    float a = -1.0f / (sg + nz);
-    float b = nx * ny * a;
-    float tx = 1.0f + sg * nx * nx * a, ty = sg * b, tz = -sg * nx;
-    float bx = b, by = sg + ny * ny * a, bz = -ny;
     float3 o = ib_gather_origin((float3)(pos[i], pos[n + i], pos[2 * n + i]), (float3)(nx, ny, nz), eps);
     org[q] = o.x - shift.x;
     org[n_rays + q] = o.y - shift.y;
     org[2 * n_rays + q] = o.z - shift.z;
-    dir[q] = tx * lx + bx * ly + nx * lz;
-    dir[n_rays + q] = ty * lx + by * ly + ny * lz;
-    dir[2 * n_rays + q] = tz * lx + bz * ly + nz * lz;
+    float dx, dy, dz;
+    frame_to_world(nx, ny, nz, lx, ly, lz, &dx, &dy, &dz);   /* irradiance.cl, built first */
+    dir[q] = dx;
+    dir[n_rays + q] = dy;
+    dir[2 * n_rays + q] = dz;
 }
 
 /* Radiosity seen by each ray. tri (F, 16) per triangle of the concatenated scene mesh:

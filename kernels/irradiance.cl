@@ -126,6 +126,23 @@ float grid_lookup(global const float *grid, int R, float wx, float wy, float wz)
     return top + (bot - top) * ty;
 }
 
+/* The world direction (wx, wy, wz) of the local direction (lx, ly, lz) in the tangent frame
+ * around the unit normal (nx, ny, nz) of Duff et al. 2017 (local +Z = the normal; the numpy twins
+ * use the same frame, visibility._frames). Shared by the inside-test and gather rays. */
+inline __attribute__((always_inline))
+void frame_to_world(float nx, float ny, float nz, float lx, float ly, float lz,
+                    float *wx, float *wy, float *wz)
+{
+    float sg = nz >= 0.0f ? 1.0f : -1.0f;
+    float a = -1.0f / (sg + nz);
+    float b = nx * ny * a;
+    float tx = 1.0f + sg * nx * nx * a, ty = sg * b, tz = -sg * nx;
+    float bx = b, by = sg + ny * ny * a, bz = -ny;
+    *wx = tx * lx + bx * ly + nx * lz;
+    *wy = ty * lx + by * ly + ny * lz;
+    *wz = tz * lx + bz * ly + nz * lz;
+}
+
 /* Unshadowed contribution per (light, sample), without the light's multiplier and colour:
  *     c = I_l(w) * max(0, n . d) / r^2         [lux per unit multiplier]
  * w = light_from_world * (p - x_l), the direction from the light to the sample in its frame.
@@ -319,11 +336,6 @@ kernel void inside_rays(const int n_sel, const int m, const int n_samples, const
         return;
     int s = sel[i];
     float nx = geo[s], ny = geo[n_samples + s], nz = geo[2 * n_samples + s];
-    float sg = nz >= 0.0f ? 1.0f : -1.0f;
-    float a = -1.0f / (sg + nz);
-    float b = nx * ny * a;
-    float tx = 1.0f + sg * nx * nx * a, ty = sg * b, tz = -sg * nx;
-    float bx = b, by = sg + ny * ny * a, bz = -ny;
     float la = hemi[4 * (j0 + j)], lb = hemi[4 * (j0 + j) + 1], lc = hemi[4 * (j0 + j) + 2];
     int q = j * n_sel + i;
     int n = m * n_sel;
@@ -334,9 +346,11 @@ kernel void inside_rays(const int n_sel, const int m, const int n_samples, const
     org[q] = ox;
     org[n + q] = oy;
     org[2 * n + q] = oz;
-    dir[q] = tx * la + bx * lb + nx * lc;
-    dir[n + q] = ty * la + by * lb + ny * lc;
-    dir[2 * n + q] = tz * la + bz * lb + nz * lc;
+    float dx, dy, dz;
+    frame_to_world(nx, ny, nz, la, lb, lc, &dx, &dy, &dz);
+    dir[q] = dx;
+    dir[n + q] = dy;
+    dir[2 * n + q] = dz;
 }
 
 /* Back-face votes of the m rays of each listed sample: a ray whose closest hit (prim >= 0) is a

@@ -409,7 +409,8 @@ def test_non_finite_factors_name_their_pointer(tmp_path):
                                                              '"emissiveFactor": [0, 1e999, 0]'))
     with pytest.raises(GltfError) as e:                       # JSON 1e999 parses as infinity
         load_scene(tmp_path / "q.gltf")
-    assert e.value.pointer == "/materials/0/emissiveFactor" and "non-finite" in e.value.reason
+    # refused at load by the document check (scene.gltf_check), at the number itself
+    assert e.value.pointer == "/materials/0/emissiveFactor/1" and "not a finite double" in e.value.reason
     doc["materials"][0]["emissiveFactor"] = [0, 0, 0]
     doc["materials"][0]["pbrMetallicRoughness"]["baseColorFactor"] = [0.5, float("nan"), 0.5, 1]
     (tmp_path / "q.gltf").write_text(json.dumps({**doc, "materials": []}))

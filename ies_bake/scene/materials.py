@@ -32,7 +32,7 @@ interpolated with them.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -102,20 +102,6 @@ class Material:
 # Parsing
 
 
-@dataclass
-class _Parsed:
-    """A material's numbers and texture infos, read from the JSON (images not decoded)."""
-
-    index: int
-    name: str | None
-    base_color: np.ndarray
-    metallic: float
-    roughness: float
-    emissive: np.ndarray
-    emissive_strength: float
-    textures: dict[str, tuple[TextureInfo, bool]]   # slot -> (info, sRGB)
-
-
 def _factors(path, obj: dict, key: str, ptr: str, n: int, default, what: str, clamp: bool,
              warnings: list[str]) -> np.ndarray:
     """``n`` factors at ``obj[key]``: finite (get_numbers), >= 0, and above 1 clamped (``clamp``)
@@ -143,7 +129,9 @@ def _factor(path, obj: dict, key: str, ptr: str, what: str, warnings: list[str])
     return float(v)
 
 
-def _parse(asset: GltfAsset, i: int, warnings: list[str]) -> _Parsed:
+def _parse(asset: GltfAsset, i: int, warnings: list[str]) -> tuple[Material, dict[str, tuple[TextureInfo, bool]]]:
+    """Material ``i``'s numbers (as a Material without textures) and its texture infos, slot ->
+    (TextureInfo, sRGB), read from the JSON; no image is decoded here."""
     path, doc = asset.path, asset.json
     ptr = f"/materials/{i}"
     mat = as_object(path, doc["materials"][i], ptr)
@@ -169,14 +157,14 @@ def _parse(asset: GltfAsset, i: int, warnings: list[str]) -> _Parsed:
         if key in obj:
             textures[slot] = (read_texture_info(asset, obj[key], optr), srgb)
     name = mat.get("name") if isinstance(mat.get("name"), str) else None
-    return _Parsed(i, name, base, metallic, roughness, emissive, float(strength), textures)
+    return Material(i, name, base, metallic, roughness, emissive, float(strength)), textures
 
 
 def material_texcoord_sets(asset: GltfAsset, i: int) -> list[int]:
     """The ``TEXCOORD_n`` sets material ``i``'s base-colour, metallic-roughness and emissive
     textures sample (sorted; textures without a decodable source are not counted)."""
-    parsed = _parse(asset, i, [])
-    return sorted({info.texcoord for info, _ in parsed.textures.values() if info.image is not None})
+    _, textures = _parse(asset, i, [])
+    return sorted({info.texcoord for info, _ in textures.values() if info.image is not None})
 
 
 def read_materials(asset: GltfAsset, instances: list, warnings: list[str]) -> list[Material]:
@@ -189,9 +177,9 @@ def read_materials(asset: GltfAsset, instances: list, warnings: list[str]) -> li
     images: dict[tuple[int, bool], np.ndarray] = {}
     out = []
     for i in used:
-        p = _parse(asset, i, warnings)
+        numbers, textures = _parse(asset, i, warnings)
         refs = {}
-        for slot, (info, srgb) in p.textures.items():
+        for slot, (info, srgb) in textures.items():
             if info.image is None:
                 warnings.append(f"{info.pointer}: texture {info.texture} has no PNG/JPEG source (an image "
                                 "extension ies_bake does not decode); the factor alone is used")
@@ -201,8 +189,7 @@ def read_materials(asset: GltfAsset, instances: list, warnings: list[str]) -> li
                 images[key] = decode_image(asset, info.image, srgb=srgb)
             refs[slot] = TextureRef(images[key], info.texcoord, info.uv_from_texcoord, info.wrap_s, info.wrap_t,
                                     info.nearest, info.texture, info.pointer)
-        out.append(Material(p.index, p.name, p.base_color, p.metallic, p.roughness, p.emissive,
-                            p.emissive_strength, **refs))
+        out.append(replace(numbers, **refs))
     remap = np.full(len(asset.json.get("materials") or []) + 1, -1, np.int32)
     remap[np.asarray(used, np.int64)] = np.arange(len(used), dtype=np.int32)
     for inst in instances:
