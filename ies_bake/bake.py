@@ -138,6 +138,9 @@ class _Lightmap:
         stats.update(samples=c["samples"], invalid_samples=c["invalid"], overlap_samples=c["overlap"])
         run.totals["samples"] += c["samples"]
         run.totals["invalid_samples"] += c["invalid"]
+        # the dilated copy is the result: the raw buffers go now, before the result is handed on
+        # (a streaming writer then holds one lightmap, not two)
+        self.img = self.cov = None
         return InstanceResult(self.inst.name, self.inst.node, self.W, self.H, out, cov, stats)
 
 

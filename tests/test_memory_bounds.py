@@ -78,6 +78,7 @@ CHILD = textwrap.dedent(r'''
         except MemoryError:
             out[name] = {"outcome": "MemoryError"}
         out[name]["seconds"] = time.perf_counter() - t0
+        out[name]["max_rss_mib_after"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     out["max_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(json.dumps(out))
 ''').replace("AS_BYTES", str(LIMIT))
