@@ -535,10 +535,12 @@ def test_streamed_lightmaps_are_written_as_baked_and_not_kept(tmp_path):
     from ies_bake.outputs.exr import read_exr
     from ies_bake.outputs.write import LightmapWriter
 
+    n = 10
     quads = [instance(unit_uv_quad(f"q{k}", (2.0 * k, 0, 0), (1, 0, 0), (0, 1, 0)), name=f"q{k}", node=k)
-             for k in range(6)]
+             for k in range(n)]
     s = make_scene(quads, [light(isotropic_profile(100.0), (5.0, 0.5, 1.0))])
     st = BakeSettings(resolution=256, samples=1, device="numpy", previews=False, shadows=False, inside_rays=0)
+    bake(make_scene(quads[:1], s.lights), st)      # warm the first-call caches outside the traced runs
     peaks = {}
     for mode in ("keep", "stream"):
         out = tmp_path / mode
@@ -552,13 +554,14 @@ def test_streamed_lightmaps_are_written_as_baked_and_not_kept(tmp_path):
             write_outputs(res, out, streamed=writer)
         if mode == "stream":
             assert all(r.irradiance is None and r.coverage is None for r in res.instances)
-            assert sorted(writer.written) == [f"q{k}" for k in range(6)]
+            assert sorted(writer.written) == sorted(f"q{k}" for k in range(n))
             assert not list(tmp_path.glob(".stream.spill-*"))      # the spill folder is gone
-    for k in range(6):
+    for k in range(n):
         a, b = read_exr(tmp_path / "keep" / f"q{k}.exr"), read_exr(tmp_path / "stream" / f"q{k}.exr")
         assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.alpha, b.alpha)
         assert a.attributes["lights"] == b.attributes["lights"]
     keep, stream = (json.loads((tmp_path / m / "report.json").read_text()) for m in ("keep", "stream"))
     assert keep["instances"] == stream["instances"] and keep["lights"] == stream["lights"]
-    # kept: six dilated (256, 256, 3) + coverage (256, 256) float32 maps = 6 x 1 MiB; streamed: none
+    # kept: ten dilated (256, 256, 3) + coverage (256, 256) float32 maps = 10 x 1 MiB; streamed: one
+    # at a time, plus the EXR writer's contiguous channel copies (1 MiB) while it is written
     assert peaks["keep"] - peaks["stream"] > 4 * (1 << 20), peaks

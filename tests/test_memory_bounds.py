@@ -59,6 +59,18 @@ CHILD = textwrap.dedent(r'''
         quad.add_node(qm, translation=(2 * k, 0, 0))
     quad.write(d / "quads.gltf")
 
+    def peak_rss_mib():
+        # this process's own peak: VmHWM is reset by exec, while ru_maxrss keeps the peak of the
+        # forked parent (pytest, hundreds of MB late in a suite) across exec
+        try:
+            with open("/proc/self/status") as f:
+                for line in f:
+                    if line.startswith("VmHWM:"):
+                        return int(line.split()[1]) / 1024
+        except OSError:
+            pass
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
     cases = {
         "decoded bytes": lambda: load_scene(zeros("zeros.gltf", 40, 5_000_000, 40)),
         "instances x triangles": lambda: load_scene(zeros("inst.gltf", 1, 3_000_000, 64)),
@@ -78,8 +90,8 @@ CHILD = textwrap.dedent(r'''
         except MemoryError:
             out[name] = {"outcome": "MemoryError"}
         out[name]["seconds"] = time.perf_counter() - t0
-        out[name]["max_rss_mib_after"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    out["max_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        out[name]["max_rss_mib_after"] = peak_rss_mib()
+    out["max_rss_mib"] = peak_rss_mib()
     print(json.dumps(out))
 ''').replace("AS_BYTES", str(LIMIT))
 
