@@ -69,6 +69,7 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--indirect-scale", type=int, default=d.indirect_scale, metavar="F",
                    help=f"gather indirect light on a 1/F lightmap per axis, 1..16 (default {d.indirect_scale})")
     p.add_argument("--no-previews", action="store_true", help="do not write PNG previews")
+    p.add_argument("--no-viewer", action="store_true", help="do not write the index.html viewer page")
     p.add_argument("--json", action="store_true", help="print report.json to stdout")
     p.add_argument("--max-decoded-mb", type=int, default=d.max_decoded_mb, metavar="MB",
                    help=f"budget of decoded glTF accessor data (default {d.max_decoded_mb} MiB)")
@@ -97,7 +98,7 @@ def _settings_from(args, *, default_density: float | None = None, default_bounce
         min_size=args.min_size, max_size=args.max_size, padding=args.padding, samples=args.samples,
         inside_rays=args.inside_rays, shadows=not args.no_shadows, shadow_bias=args.shadow_bias,
         device=args.device, tile_size=args.tile_size, threads=args.threads,
-        profile_resolution=args.profile_resolution, half=args.half, previews=not args.no_previews,
+        profile_resolution=args.profile_resolution, half=args.half, previews=not args.no_previews, viewer=not args.no_viewer,
         default_albedo=args.default_albedo, albedo=args.albedo,
         bounces=default_bounces if args.bounces is None else args.bounces, indirect_rays=(args.indirect_rays if args.indirect_rays is not None
                                                       else default_rays or d.indirect_rays),
@@ -147,6 +148,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_ies_limit(q)
 
     sub.add_parser("devices", help="list OpenCL devices")
+    p = sub.add_parser("view", help="serve a bake folder's viewer on 127.0.0.1 and open it in the browser")
+    p.add_argument("out", metavar="OUT", help="a folder written by ies-bake bake or demo")
+    p.add_argument("--port", type=int, default=0, help="port on 127.0.0.1 (default: any free one)")
+    p.add_argument("--no-browser", action="store_true", help="only serve; do not open a browser")
     return parser
 
 
@@ -276,10 +281,16 @@ def _cmd_devices(args) -> int:
     return 0
 
 
+def _cmd_view(args) -> int:
+    from .outputs.viewer import view_main
+
+    return view_main(args.out, args.port, args.no_browser)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    handlers = {"bake": _cmd_bake, "demo": _cmd_demo, "ies": _cmd_ies, "devices": _cmd_devices}
+    handlers = {"bake": _cmd_bake, "demo": _cmd_demo, "ies": _cmd_ies, "devices": _cmd_devices, "view": _cmd_view}
     if hasattr(signal, "SIGXFSZ"):
         # Past `ulimit -f` a write then fails with EFBIG (reported below) instead of killing the process.
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)

@@ -76,6 +76,9 @@ class BakeSettings:
           Write EXR channels as half floats instead of float32.
       previews : bool
           Write PNG previews (tone-mapped and false-colour lux with legend).
+      viewer : bool
+          Write ``OUT/index.html``, a three.js viewer of the baked glTF with its lightmaps
+          (``ies-bake view OUT`` serves it); needs a baked glTF (glTF input).
 
     Scene loading:
       uv_set : int
@@ -116,6 +119,7 @@ class BakeSettings:
     albedo: float | None = None
     half: bool = False
     previews: bool = True
+    viewer: bool = True
     uv_set: int = 1
     generate_uvs: bool = False
     allow_external: bool = False

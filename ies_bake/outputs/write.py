@@ -226,6 +226,15 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None,
             written["gltf"] = str(out / gltf_name)
             written["copied"] = [str(out / f) for f in files if f != gltf_name]
             _done(folder, progress)
+        if gltf_name and settings.viewer:
+            from .viewer import write_viewer
+
+            t = time.perf_counter()
+            if any(r.layers for r in result.instances):
+                report["layers"] = sorted({name for r in result.instances for name in r.layers})
+            pages = write_viewer(stage, {**report, "outputs": written})
+            written["viewer"] = [str(out / Path(p).relative_to(stage)) for p in pages]
+            times["viewer"] = time.perf_counter() - t
         # sums over the pool's jobs (they overlap): where the write time goes, not wall time
         report["write_seconds"] = times
         report["seconds"] = {**report["seconds"], "write": time.perf_counter() - t0}
