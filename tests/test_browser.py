@@ -56,7 +56,8 @@ class Surface:
 
     def __init__(self, out: Path, scene, name: str):
         inst = next(i for i in scene.instances if i.name == name)
-        A = np.c_[inst.positions[:, [0, 2]], np.ones(len(inst.positions))]
+        world = inst.positions.astype(np.float64) + scene.origin        # scene frame -> world
+        A = np.c_[world[:, [0, 2]], np.ones(len(world))]
         self.coef = np.linalg.lstsq(A, inst.uvs.astype(np.float64), rcond=None)[0]
         assert np.abs(A @ self.coef - inst.uvs).max() < 1e-5
         self.lux = ies_bake.read_exr(out / f"{name}.exr").rgb.mean(axis=-1)
@@ -199,7 +200,7 @@ def test_lux_view_matches_the_exr_and_is_not_upside_down(baked, browser):
 
 def ceiling_y(scene) -> float:
     inst = next(i for i in scene.instances if i.name == "ceiling")
-    return float(inst.positions[:, 1].mean())
+    return float(inst.positions[:, 1].astype(np.float64).mean() + scene.origin[1])
 
 
 def test_lit_view_is_albedo_times_irradiance_over_pi(baked, browser):
@@ -208,7 +209,9 @@ def test_lit_view_is_albedo_times_irradiance_over_pi(baked, browser):
     try:
         img = _load(browser, f"{url}index.html?{POSE}&view=lit")
         lum = _luminance(img)
-        assert lum.mean() > 25 and lum.std() > 10, (lum.mean(), lum.std())
+        # not black: the demo's surfaces have albedos 0.3 (floor) to 0.8 (ceiling), about half of
+        # the white the threshold was first set for (25)
+        assert lum.mean() > 12 and lum.std() > 5, (lum.mean(), lum.std())
         assert browser.evaluate("window.iesbake.state().view") == "lit"
         # with the clipping tone map the pixel is sRGB(E / pi * exposure), exposure = 2^ev 0.18 pi / 200
         ev = 1.0
@@ -223,12 +226,18 @@ def test_lit_view_is_albedo_times_irradiance_over_pi(baked, browser):
             x = np.clip(x, 0.0, 1.0)
             return 255.0 * np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
 
+        # the floor's albedo from its glTF material (baseColorFactor, no texture in the demo)
+        doc = json.loads((out / Path(report["outputs"]["gltf"]).name).read_text())
+        node = next(n for n in doc["nodes"] if n.get("name") == "floor")
+        prim = doc["meshes"][node["mesh"]]["primitives"][0]
+        albedo = np.array(doc["materials"][prim["material"]]["pbrMetallicRoughness"]["baseColorFactor"][:3])
         for name, p in _floor_points(luminaires).items():
             rgb = _pixel(browser, img, p, panel)
             val, lo, hi = floor.at(p)
-            k = 2 ** ev * 0.18 / 200.0           # white albedo: L = E / pi; times exposure
-            assert srgb(lo * k) - 6 <= rgb.mean() <= srgb(hi * k) + 6, f"{name}: {rgb} vs E {lo:.1f}..{hi:.1f}"
-            assert np.ptp(rgb) <= 3                                                   # grey: white albedo
+            k = 2 ** ev * 0.18 / 200.0           # L = albedo E / pi; times exposure
+            for c in range(3):
+                assert srgb(lo * k * albedo[c]) - 6 <= rgb[c] <= srgb(hi * k * albedo[c]) + 6, \
+                    f"{name} channel {c}: {rgb} vs E {lo:.1f}..{hi:.1f}, albedo {albedo}"
     finally:
         stop()
 
@@ -351,10 +360,11 @@ def test_lit_view_uses_the_gltf_base_colour(baked, browser, tmp_path):
     gpath = out / Path(report["outputs"]["gltf"]).name
     g = json.loads(gpath.read_text())
     albedo = [0.6, 0.3, 0.1]
-    g["materials"] = [{"name": "floor paint", "pbrMetallicRoughness": {"baseColorFactor": albedo + [1.0]}}]
+    # a new material for the floor only (the demo's other surfaces keep theirs)
+    g.setdefault("materials", []).append({"name": "floor paint", "pbrMetallicRoughness": {"baseColorFactor": albedo + [1.0]}})
     floor_node = next(n for n in g["nodes"] if n.get("name") == "floor")
     for prim in g["meshes"][floor_node["mesh"]]["primitives"]:
-        prim["material"] = 0
+        prim["material"] = len(g["materials"]) - 1
     gpath.write_text(json.dumps(g))
     scene = ies_bake.load_scene(report["outputs"]["scene"])
     floor = Surface(out, scene, "floor")
