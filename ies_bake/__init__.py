@@ -8,7 +8,8 @@ The folders name the stages of the one-way data flow::
     bake.py      the stage order (the only module that knows it)
     outputs/     dilation, EXR, previews, baked glTF, report.json
 
-Public API (imported lazily so that ``ies-bake ies info`` never loads OpenCL or Embree):
+Public API, every name imported lazily on first use, so that ``import ies_bake`` (and the CLI
+before it has parsed its arguments) loads neither numpy nor OpenCL, Embree or matplotlib:
 
     read_ies, write_ies, make_profile, IESProfile  -- LM-63 profiles (photometry/)
     load_scene, Scene, GltfBuilder                 -- glTF/GLB + EXT_lights_ies (scene/)
@@ -19,17 +20,17 @@ Public API (imported lazily so that ``ies-bake ies info`` never loads OpenCL or 
 from __future__ import annotations
 
 import importlib
+import sys
+import types
 
 __version__ = "0.1.0"
 
 from .errors import BakeError, GltfError, IESParseError, IesBakeError
 from .settings import BakeSettings
 
-# Imported eagerly (numpy only at import time) because the function shares its name with the
-# module ``ies_bake.bake``: importing the module later must not shadow the function.
-from .bake import BakeResult, bake
-
 _LAZY = {
+    "bake": "bake",
+    "BakeResult": "bake",
     "read_ies": "photometry",
     "write_ies": "photometry",
     "make_profile": "photometry",
@@ -54,3 +55,18 @@ def __getattr__(name):
     if mod is None:
         raise AttributeError(f"module 'ies_bake' has no attribute {name!r}")
     return getattr(importlib.import_module(f".{mod}", __name__), name)
+
+
+class _Package(types.ModuleType):
+    """The function ``bake`` shares its name with the module ``ies_bake.bake``. Whoever imports
+    that module first (``from .bake import ...`` anywhere, or ``ies_bake.bake`` through
+    ``__getattr__``), the import system then binds the submodule on the package; this keeps the
+    package attribute the function, as ``from ies_bake import bake`` promises."""
+
+    def __setattr__(self, name, value):
+        if name == "bake" and isinstance(value, types.ModuleType):
+            value = value.bake
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package

@@ -25,6 +25,7 @@ from concurrent.futures import ThreadPoolExecutor
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 import itertools
+import sys
 import time
 
 import numpy as np
@@ -263,13 +264,16 @@ def bake(scene, settings: BakeSettings | None = None, *, progress: bool | None =
 
         L = pack.count
         S = settings.samples
-        try:
-            from tqdm import tqdm
+        bar = None
+        # tqdm is imported only when a bar will show (~20 ms of imports otherwise wasted)
+        if progress or (progress is None and sys.stderr is not None and sys.stderr.isatty()):
+            try:
+                from tqdm import tqdm
 
-            bar = tqdm(total=sum(w * h for w, h in sizes), unit="texel", unit_scale=True, desc="baking",
-                       disable=(None if progress is None else not progress), leave=False)
-        except ImportError:  # progress is a nicety; the bake does not depend on it
-            bar = None
+                bar = tqdm(total=sum(w * h for w, h in sizes), unit="texel", unit_scale=True, desc="baking",
+                           leave=False)
+            except ImportError:  # progress is a nicety; the bake does not depend on it
+                bar = None
         run = _Run(settings, backend, vis, eps, L, max(S * S, min(settings.tile_size, PAIR_BUDGET // max(L, 1))),
                    stages, bar)
         results = _bake_bands(run, scene, sizes, itertools.chain([first] if first else [], band_source))

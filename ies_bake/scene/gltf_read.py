@@ -37,7 +37,6 @@ import re
 import struct
 from typing import Any
 import urllib.parse
-import urllib.request
 
 import numpy as np
 
@@ -386,7 +385,9 @@ def resolve_uri_path(uri: Any, *, path, base_dir: str, allow_external: bool, poi
                                            "from the network; use relative paths or data: URIs")
         if not allow_external:
             raise GltfError(path, pointer, f"file: URI {uri!r} is outside the asset folder; {hint}")
-        return Path(urllib.request.url2pathname(urllib.parse.urlparse(uri).path))
+        from urllib.request import url2pathname  # only here: it pulls in http.client and email (~15 ms)
+
+        return Path(url2pathname(urllib.parse.urlparse(uri).path))
     rel = urllib.parse.unquote(uri).replace("\\", "/")
     if "\x00" in rel:
         raise GltfError(path, pointer, "URI contains a NUL character")
