@@ -35,3 +35,17 @@ def shared_ies_files(shared_dir) -> list[Path]:
     files = sorted(p for p in (shared_dir / "ies").iterdir() if p.suffix.lower() == ".ies")
     assert files, "no .ies files in ../shared/ies"
     return files
+
+
+@pytest.fixture(scope="session", autouse=True)
+def private_program_cache(tmp_path_factory) -> Path:
+    """Built kernel binaries (ies_bake.device.program_cache) go to a folder of this test session,
+    never the user's cache; child processes inherit it through the environment."""
+    old = os.environ.get("IES_BAKE_CACHE_DIR")
+    folder = tmp_path_factory.mktemp("ies_bake_cache")
+    os.environ["IES_BAKE_CACHE_DIR"] = str(folder)
+    yield folder
+    if old is None:
+        os.environ.pop("IES_BAKE_CACHE_DIR", None)
+    else:
+        os.environ["IES_BAKE_CACHE_DIR"] = old

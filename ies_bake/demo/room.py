@@ -147,7 +147,14 @@ def run_demo(out_dir, settings=None) -> dict:
     (out / "profiles").mkdir(exist_ok=True)
     for name in DEMO_PROFILES:
         atomic.write_bytes(out / "profiles" / name, (profile_dir() / name).read_bytes())
-    result = bake(scene_path, settings or BakeSettings())
+    settings = settings or BakeSettings()
+    result = bake(scene_path, settings)
     report = write_outputs(result, out, scene_name="demo_room")
+    if settings.device != "numpy":
+        # the demo is the documented first run: keep the built kernels (now launched, so their
+        # machine code is in the binary) for every later process, whatever PoCL's cache holds
+        from ..device.program_cache import prebuild
+
+        prebuild(settings.device)
     report["outputs"]["profiles"] = str(out / "profiles")
     return report

@@ -16,6 +16,7 @@ import time
 import numpy as np
 
 from ..errors import BakeError
+from . import program_cache
 
 #: Kernel sources, joined in this order into one program.
 KERNEL_FILES = ("irradiance.cl",)
@@ -23,6 +24,9 @@ KERNEL_FILES = ("irradiance.cl",)
 #: Every launch uses this work-group size (global sizes are padded to a multiple). PoCL compiles one
 #: specialisation per distinct local size, so a fixed size keeps the cold build to one compile.
 LOCAL_SIZE = 256
+
+#: clBuildProgram options (also part of the program cache key).
+BUILD_OPTIONS = [f"-DLOCAL_SIZE={LOCAL_SIZE}", "-cl-mad-enable", "-cl-no-signed-zeros"]
 
 
 def kernel_dir() -> Path:
@@ -138,9 +142,13 @@ class Runner:
         self._host: dict[str, np.ndarray] = {}
         self._host_bufs: dict[int, tuple] = {}
         t0 = time.perf_counter()
-        options = [f"-DLOCAL_SIZE={LOCAL_SIZE}", "-cl-mad-enable", "-cl-no-signed-zeros"]
+        source = kernel_source()
+        self.program_key = program_cache.program_key(self.device, source, BUILD_OPTIONS)
         try:
-            self.program = cl.Program(self.context, kernel_source()).build(options=options)
+            # "binary cache" when a program built earlier for this device, driver and source was
+            # kept (program_cache.prebuild), else "source"
+            self.program, self.program_origin = program_cache.build_program(
+                cl, self.context, self.device, source, BUILD_OPTIONS)
         except cl.RuntimeError as exc:  # a build failure is a bug in kernels/, say so loudly
             raise RuntimeError(f"OpenCL build of {kernel_dir()} failed:\n{exc}") from exc
         self.kernels = {k.function_name: k for k in self.program.all_kernels()}
@@ -158,6 +166,7 @@ class Runner:
             "driver": d.driver_version,
             "opencl_c": d.opencl_c_version,
             "compute_units": d.max_compute_units,
+            "program": self.program_origin,
         }
 
     # -- buffers -------------------------------------------------------------------------------
