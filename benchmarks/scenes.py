@@ -148,3 +148,35 @@ def benchmark_scene(triangles: int = 60_000, lights: int = 8, seed: int = 0, pro
 
 def triangle_count(scene: Scene) -> int:
     return int(sum(i.triangles.shape[0] for i in scene.instances))
+
+
+#: The whole-process benchmark room of issue 14: 8 lights, a 1024^2 atlas, about 2.4k triangles
+#: (the request for 2,448 lands on 2,352: the count is a step function of the cell size).
+PROCESS_ROOM = {"triangles": 2_448, "lights": 8}
+
+
+def write_room_gltf(path, triangles: int = PROCESS_ROOM["triangles"], lights: int = PROCESS_ROOM["lights"],
+                    seed: int = 0) -> dict:
+    """Write :func:`benchmark_scene`'s room as a ``.gltf``/``.glb`` with ``EXT_lights_ies`` lights
+    (profiles embedded as bufferViews), so the CLI can bake it as a user would.
+
+    One mesh node (untransformed, TEXCOORD_1 = the atlas) and one node per light: translation =
+    the light position (metres), rotation = its ``world_from_light`` as a quaternion (the light
+    frame's -Z is photometric nadir). Returns {"triangles", "lights"} as written."""
+    from ies_bake.demo.room import frame_quaternion
+    from ies_bake.scene.gltf_builder import GltfBuilder
+
+    profiles = demo_profiles()
+    mesh = room_mesh(triangles, seed)
+    b = GltfBuilder(generator="ies_bake benchmarks")
+    roots = [b.add_node(b.add_mesh(mesh.positions, mesh.normals, uv0=mesh.uv0, uv1=mesh.uv1,
+                                   indices=mesh.indices, name=mesh.name), name=mesh.name)]
+    ids = [b.add_ies_profile(p, embed="bufferView", name=f"profile_{k}") for k, p in enumerate(profiles)]
+    for light in room_lights(lights, profiles):
+        m = light.world_from_light
+        rot = frame_quaternion(m @ [0.0, 0.0, -1.0], m @ [0.0, 1.0, 0.0])
+        roots.append(b.add_node(name=light.name, translation=light.position, rotation=rot,
+                                light=ids[light.profile_key]))
+    b.add_scene(roots, name="bench_room")
+    b.write(path)
+    return {"triangles": mesh.triangle_count, "lights": lights}

@@ -53,8 +53,10 @@ def test_json_file_holds_the_result(run):
     on_disk = json.loads(paths["json"].read_text())
     assert on_disk == json.loads(json.dumps(res, default=bench._json_default))
     assert on_disk["schema_version"] == bench.SCHEMA_VERSION
-    for key in ("provenance", "shadow", "inside", "end_to_end", "kernel", "build", "demo", "scaling", "summary"):
+    for key in ("provenance", "shadow", "inside", "end_to_end", "kernel", "build", "demo", "scaling", "process",
+                "summary"):
         assert key in on_disk, key
+    assert on_disk["sections"] == [name for name, _ in bench.sections.SECTIONS]
 
 
 def test_provenance_names_the_machine(run):
@@ -157,7 +159,14 @@ def test_build_probe_sums(run):
         assert entry["process_seconds"] > entry["build_seconds"]
     assert close(b["cold_seconds"], statistics.median(e["build_seconds"] for e in b["cold"]))
     assert close(b["cached_seconds"], statistics.median(e["build_seconds"] for e in b["cached"]))
+    assert close(b["binary_cache_seconds"], statistics.median(e["build_seconds"] for e in b["binary_cache"]))
     assert run[0]["summary"]["kernel_build_cold_seconds"] == b["cold_seconds"]
+    assert run[0]["summary"]["kernel_build_binary_cache_seconds"] == b["binary_cache_seconds"]
+    # the cold and PoCL-cached children compile from source; the cold one kept the binary, which
+    # the third child (empty PoCL cache) loads instead of compiling
+    assert all(e["program"] == "source" for e in b["cold"] + b["cached"])
+    assert all(e["stored"] for e in b["cold"])
+    assert all(e["program"] == "binary cache" for e in b["binary_cache"])
 
 
 def test_demo_culling(run):
@@ -174,6 +183,51 @@ def test_demo_culling(run):
     assert close(s["demo_cold_seconds"], statistics.median(r["wall_seconds"] for r in d["cold"]))
     assert close(s["demo_warm_seconds"], statistics.median(r["wall_seconds"] for r in d["warm"]))
     assert d["command"][-3:] == ["demo", "-o", "OUT"]
+
+
+def test_process_split(run):
+    p, s = run[0]["process"], run[0]["summary"]
+    assert p["scene"]["resolution"] == SMOKE.process_resolution and p["scene"]["lights"] == 8
+    assert len(p["runs"]) == SMOKE.process_repeats
+    assert close(p["wall_seconds"], statistics.median(p["wall_seconds_repeats"]))
+    for r in p["runs"]:
+        assert r["wall_seconds"] > r["seconds"]["total"] + r["seconds"]["write"] > 0   # the process does more
+        assert r["device"] == "binary cache"                # warm: `ies-bake demo` kept the program
+        assert (r["pairs"], r["rays"]) == (p["runs"][0]["pairs"], p["runs"][0]["rays"])
+    sp = p["split"]
+    # the parts are the wall time: "other" is what is left of it
+    assert close(sum(sp.values()), p["wall_seconds"], rel=1e-9)
+    assert sp["interpreter"] > 0 and sp["load"] > 0 and sp["bake"] > 0 and sp["write"] > 0
+    assert 0 < sp["imports_before_bake"] <= p["imports_seconds"]
+    assert close(p["imports_seconds"], p["imports_total_seconds"] - p["imports_bare_interpreter_seconds"])
+    assert close(sum(p["imports_by_package"].values()), p["imports_total_seconds"], rel=1e-9)
+    assert {"numpy", "pyopencl"} <= set(p["imports_by_package"])
+    n = p["numpy"]
+    assert close(n["numpy_vs_opencl_process"], n["numpy_wall_seconds"] / n["opencl_wall_seconds"])
+    assert all(r["device"] == "numpy" for r in n["numpy_runs"])
+    assert s["room_process_seconds"] == p["wall_seconds"] and s["room_write_seconds"] == sp["write"]
+
+
+def test_import_profile_counts_self_time_once():
+    proc = bench.sections.load(["process"])[0]
+    text = ("import time: self [us] | cumulative | imported package\n"
+            "import time:       100 |        100 |   numpy._core\n"
+            "import time:        50 |        150 | numpy\n"
+            "import time:       200 |        200 | ies_bake.outputs.write\n"
+            "import time:      1000 |       1000 |   pyopencl.cltypes\n"
+            "import time:      3000 |       4000 | pyopencl\n"
+            "import time:         7 |          7 | json\n")
+    prof = proc.import_profile(text)
+    assert close(prof["total"], 4357e-6)
+    assert close(prof["before_bake"], 350e-6)          # up to and including the anchor
+    assert close(prof["by_package"]["pyopencl"], 4000e-6)
+    assert close(sum(prof["by_package"].values()), prof["total"])
+
+
+def test_sections_option_runs_a_subset(capsys):
+    with pytest.raises(SystemExit):
+        bench.main(["--smoke", "--sections", "nonsense"])
+    assert "unknown section" in capsys.readouterr().err
 
 
 def test_scaling_points(run):
