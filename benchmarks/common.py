@@ -70,7 +70,7 @@ class Mode:
     point_repeat_below_s: float = 20.0
     process_resolution: int = 1024
     process_repeats: int = 5
-    process_numpy_resolution: int = 128
+    process_numpy_resolution: int = 256
 
 
 _BASE = {"triangles": 80_000, "lights": 8, "resolution": 512, "samples": 1, "tile_size": 262144}

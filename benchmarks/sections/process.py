@@ -59,6 +59,7 @@ SUMMARY_ROWS = [
     ("room_write_seconds", "  write: EXR, previews, glTF (with imports)", " s"),
     ("room_other_seconds", "  rest (arguments, teardown, exit)", " s"),
     ("room_numpy_vs_opencl_process", "small room: numpy twin / OpenCL, whole process", "x"),
+    ("room_numpy_vs_opencl_bake", "small room: numpy twin / OpenCL, bake only", "x"),
 ]
 
 _IMPORT_LINE = re.compile(r"import time:\s+(\d+)\s+\|\s+(\d+)\s+\|(\s*)(\S+)")
@@ -203,6 +204,7 @@ def summary(res: dict) -> dict:
         "room_write_seconds": sp["write"],
         "room_other_seconds": sp["other"],
         "room_numpy_vs_opencl_process": p["numpy"]["numpy_vs_opencl_process"],
+        "room_numpy_vs_opencl_bake": p["numpy"]["numpy_vs_opencl_bake"],
     }
 
 
