@@ -28,7 +28,6 @@ import itertools
 import time
 
 import numpy as np
-from tqdm import tqdm
 
 from .device import make_backend
 from .device.limits import PAIR_BUDGET, RAY_BATCH
@@ -41,7 +40,7 @@ from .guards import MIB, LIGHTMAP_BYTES_PER_TEXEL, LoadLimits
 from .outputs.dilate import dilate
 from .outputs.finite import check_lightmap
 from .outputs.report import bake_report, light_entries, lux_stats
-from .progress import phase
+from .progress import phase, wants_bar
 from .scene.build import load_scene
 from .scene.model import Scene
 from .settings import BakeSettings
@@ -332,9 +331,11 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
         bar = None
         if shared_bar is not None:
             phase(shared_bar, "baking", sum(w * h for w, h in sizes), "texel")
-        else:
+        elif wants_bar(progress):
+            from tqdm import tqdm     # imported only when a bar will show (~20 ms of imports otherwise)
+
             bar = tqdm(total=sum(w * h for w, h in sizes), unit="texel", unit_scale=True, desc="baking",
-                       disable=(None if progress is None else not progress), leave=False)
+                       leave=False)
             exits.callback(bar.close)
         # with bounces every direct map is still needed by the gathers: they are handed on after
         hand_on = on_lightmap if settings.bounces == 0 else None

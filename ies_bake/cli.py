@@ -20,7 +20,7 @@ import warnings
 
 from . import __version__
 from .errors import IesBakeError, printable
-from .outputs.finite import dumps
+from .jsonutil import dumps
 from .preflight import check_output_folder
 from .settings import BakeSettings
 

@@ -10,6 +10,19 @@ from .errors import BakeError
 from .guards import DEFAULT_MAX_DECODED_MB, DEFAULT_MAX_IES_VALUES, DEFAULT_MAX_LIGHTMAP_MB, DEFAULT_MAX_TRIANGLES
 
 
+#: ``indirect_rays`` bounds. A power of two: the gather splits each point's rays into two
+#: independently scrambled halves of a (0, 2)-net, and rays -> points by a shift.
+MIN_RAYS, MAX_RAYS = 16, 4096
+
+
+def check_rays(k: int) -> int:
+    """log2 of a valid ``indirect_rays`` count K (a power of two in MIN_RAYS..MAX_RAYS), else ValueError."""
+    k = int(k)
+    if not (MIN_RAYS <= k <= MAX_RAYS) or k & (k - 1):
+        raise ValueError(f"must be a power of two in {MIN_RAYS}..{MAX_RAYS}, got {k}")
+    return k.bit_length() - 1
+
+
 @dataclass(frozen=True)
 class BakeSettings:
     """How to bake. Every field has a unit or a meaning stated here.
@@ -160,8 +173,6 @@ class BakeSettings:
                 bad(name, f"must be a number in [0, 1], got {v!r}")
         if not (0 <= self.bounces <= 16):
             bad("bounces", f"must be in 0..16, got {self.bounces}")
-        from .indirect.qmc import check_rays
-
         try:
             check_rays(self.indirect_rays)
         except ValueError as exc:

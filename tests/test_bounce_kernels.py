@@ -13,7 +13,8 @@ import pytest
 from ies_bake.device import bounce_twin as twin
 from ies_bake.device.bounce import OpenCLBounce
 from ies_bake.device.runner import Runner
-from ies_bake.indirect.qmc import check_rays, point_keys, sobol_2d
+from ies_bake.indirect.qmc import point_keys, sobol_2d
+from ies_bake.settings import check_rays
 
 
 @pytest.fixture(scope="module")

@@ -24,7 +24,7 @@ from ies_bake.bake import BakeResult, InstanceResult, bake
 from ies_bake.errors import BakeError, GltfError, IESParseError, printable
 from ies_bake.guards import LoadLimits, ies_byte_limit
 from ies_bake.outputs.exr import write_exr
-from ies_bake.outputs.finite import dumps
+from ies_bake.jsonutil import dumps
 from ies_bake.outputs.write import write_outputs
 from ies_bake.photometry import isotropic_profile, read_ies
 from ies_bake.scene import load_scene

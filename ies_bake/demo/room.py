@@ -181,5 +181,11 @@ def run_demo(out_dir, settings=None, *, progress=None) -> dict:
             result.report["scene"] = result.scene.path
             report = write_outputs(result, out, scene_name="demo_room", extra=extra, progress=progress,
                                    streamed=writer)
+    if settings.device != "numpy":
+        # the demo is the documented first run: keep the built kernels (now launched, so their
+        # machine code is in the binary) for every later process, whatever PoCL's cache holds
+        from ..device.program_cache import prebuild
+
+        prebuild(settings.device)
     report["outputs"]["profiles"] = str(out / "profiles")
     return report

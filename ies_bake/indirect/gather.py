@@ -39,9 +39,10 @@ from ..device.limits import RAY_BATCH
 from ..outputs.dilate import dilate
 from ..outputs.report import lux_stats
 from ..scene import materials
+from ..settings import check_rays
 from ..visibility import POSITION_ERROR, TRACER_ERROR, EmbreeVisibility
 from .maps import build_atlas, gather_points, surface_maps_of, upsample_weights
-from .qmc import check_rays, point_keys, sobol_2d
+from .qmc import point_keys, sobol_2d
 
 
 @dataclass

@@ -12,10 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 
-#: Allowed ``indirect_rays`` (K per gather point, a power of two: two halves of 2^(m-1)-point nets).
-MIN_RAYS, MAX_RAYS = 16, 4096
-
-
 def mix32(x) -> np.ndarray:
     """lowbias32 integer hash, (n,) uint32 -> (n,) uint32 (the kernel's ``ib_mix32``)."""
     x = np.asarray(x, np.uint32).copy()
@@ -49,9 +45,3 @@ def point_keys(instance: int, texels) -> np.ndarray:
     return mix32(t ^ mix32(np.full(t.shape, instance, np.uint32) + np.uint32(0x632BE5AB)))
 
 
-def check_rays(k: int) -> int:
-    """log2 of a valid ray count K (a power of two in MIN_RAYS..MAX_RAYS), else ValueError."""
-    k = int(k)
-    if not (MIN_RAYS <= k <= MAX_RAYS) or k & (k - 1):
-        raise ValueError(f"must be a power of two in {MIN_RAYS}..{MAX_RAYS}, got {k}")
-    return k.bit_length() - 1

@@ -6,8 +6,6 @@ naming the instance instead of being written as a lightmap that looks normal.
 """
 from __future__ import annotations
 
-import json
-
 import numpy as np
 
 from ..errors import BakeError
@@ -32,13 +30,3 @@ def check_result(result) -> None:
             continue
         layers = {f"layer {k!r}": v for k, v in (r.layers or {}).items()}
         check_lightmap(r.name, irradiance=r.irradiance, coverage=r.coverage, **layers)
-
-
-def dumps(report: dict, path=None) -> str:
-    """``json.dumps(report, indent=2)`` that refuses NaN and infinity (JSON has neither; a bare
-    ``NaN`` breaks every strict reader) with a BakeError naming ``path``."""
-    try:
-        return json.dumps(report, indent=2, allow_nan=False)
-    except ValueError as e:
-        raise BakeError(None if path is None else str(path), None,
-                        f"the report holds a non-finite number ({e}); nothing was written") from None

@@ -33,7 +33,8 @@ from .. import __version__, atomic
 from ..progress import phase
 from ..scene.gltf_baked import write_baked_gltf
 from .exr import write_exr
-from .finite import check_lightmap, check_result, dumps
+from ..jsonutil import dumps
+from .finite import check_lightmap, check_result
 from .folder import MARKER, OutputFolder
 from .preview import lux_png, tonemap_png
 from .report import instance_entries
