@@ -29,6 +29,8 @@ import os
 
 import numpy as np
 
+from .scene.geometry import face_normals
+
 
 
 # Rays per embreex call: large enough to amortise the ~1 us call overhead (>= 1k rays reach full
@@ -245,14 +247,8 @@ class _Visibility:
         self.n_triangles = int(self.indices.shape[0])
         self._triangles = None
         p = self.positions
-        c0, c1, c2 = (p[self.indices[:, j]] for j in range(3))
-        e1, e2 = c1 - c0, c2 - c0
-        g = np.empty_like(e1)                                    # np.cross, term by term
-        g[:, 0] = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
-        g[:, 1] = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
-        g[:, 2] = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-        gl = np.sqrt(np.einsum("ij,ij->i", g, g))[:, None]
-        self.face_normals = np.divide(g, gl, out=np.zeros_like(g), where=gl > 0)   # (F, 3) unit
+        # (F, 3) unit, the rasteriser's rule exactly (scene.geometry), so both agree bit for bit
+        self.face_normals = face_normals(p, self.indices)
         self._face_normals32 = self.face_normals.astype(np.float32)
         # largest scene-frame coordinate magnitude: the error bound of points whose triangle is unknown
         self.magnitude = float(np.abs(p[np.unique(self.indices)]).max()) if self.n_triangles else 0.0

@@ -110,3 +110,23 @@ def test_too_many_profile_floats_is_a_clean_error():
     lamp = Light("lamp", 0, 0, np.zeros(3), np.eye(3), isotropic_profile(1.0), 0, 1.0, np.ones(3))
     with pytest.raises(BakeError, match="--profile-resolution"):
         pack_lights([lamp], lambda l: Grid)
+
+
+def test_raster_and_visibility_face_normals_agree_bit_for_bit():
+    # one rule (scene.geometry.face_normals): a sample's geometric normal is exactly the face normal
+    # the inside test compares rays against, for every triangle, at any position magnitude
+    from ies_bake.raster import rasterize
+    from ies_bake.scene import Instance, Scene
+    from ies_bake.visibility import BruteForceVisibility
+
+    rng = np.random.default_rng(5)
+    n = 40
+    uv = rng.uniform(0, 1, (3 * n, 2)).astype(np.float32)
+    pos = (rng.normal(size=(3 * n, 3)) * 7.0 + 1234.5).astype(np.float32)
+    tri = np.arange(3 * n, dtype=np.uint32).reshape(n, 3)
+    inst = Instance("soup", 0, 0, np.eye(4), pos, np.tile(np.float32([0, 0, 1]), (3 * n, 1)), uv, tri)
+    tex = rasterize(inst, 32, 32, 2)
+    vis = BruteForceVisibility(Scene(None, [inst], [], []))
+    expect = vis.face_normals.astype(np.float32)[tex.triangle]
+    assert len(tex) > 100
+    assert np.array_equal(tex.geo_normals.view(np.uint32), expect.view(np.uint32))

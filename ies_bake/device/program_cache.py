@@ -149,6 +149,6 @@ def prebuild(device_spec: str = "auto") -> Path | None:
     from .runner import pooled_runner
 
     with pooled_runner(device_spec) as runner:
-        if runner.program_origin == "binary cache":
-            return entry_path(runner.program_key)
+        # store_program returns an entry that exists in the cache now (a pooled runner may have
+        # been loaded from another cache folder earlier in the process)
         return store_program(runner)

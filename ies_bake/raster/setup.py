@@ -6,6 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import BakeError
+from ..scene.geometry import face_normals
 
 # Fixed-point resolution: 2^8 steps per sub-sample spacing. Points on shared edges are resolved
 # exactly because every edge function is an exact integer combination of snapped coordinates.
@@ -203,7 +204,6 @@ def prepare(instance, width: int, height: int, S: int) -> Prepared:
     eaf, absa, nebf, necf, off_lo, off_hi = (table(3, np.float64) for _ in range(6))
     own_t = table(3, bool)
     fields = [np.ascontiguousarray(a[:, c], dtype=np.float64) for a in (pos, nrm) for c in range(3)]
-    pc = fields[:3]
     half = SUBPIXEL // 2
     exact = True
     for a in range(0, m, PREP_CHUNK):
@@ -234,22 +234,11 @@ def prepare(instance, width: int, height: int, S: int) -> Prepared:
         np.multiply(ea <= 0, -FAR, out=off_lo[:, sl])
         np.multiply(ea >= 0, FAR, out=off_hi[:, sl])
 
-        # Face normal from the world triangle in its original (CCW = front) winding; the same
-        # operations as np.cross and np.linalg.norm, one component at a time.
-        w = [[np.take(p, corner[j], mode="clip") for p in pc] for j in range(3)]
-        d1 = [w[1][c] - w[0][c] for c in range(3)]
-        d2 = [w[2][c] - w[0][c] for c in range(3)]
-        g = [d1[1] * d2[2] - d1[2] * d2[1], d1[2] * d2[0] - d1[0] * d2[2], d1[0] * d2[1] - d1[1] * d2[0]]
-        gl = g[0] * g[0]
-        gl += g[1] * g[1]
-        gl += g[2] * g[2]
-        np.sqrt(gl, out=gl)
-        ok = gl > 0
-        gl[~ok] = 1.0
-        g = [np.where(ok, gc / gl, 0.0) for gc in g]
-        for c in range(3):
-            geo[sl, c] = g[c]
-        geo_bad[sl] = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]) < 0.25
+        # Face normal from the world triangle in its original (CCW = front) winding: the one rule
+        # visibility uses too (scene.geometry.face_normals)
+        g = face_normals(pos, corner.T)
+        geo[sl] = g
+        geo_bad[sl] = (g[:, 0] * g[:, 0] + g[:, 1] * g[:, 1] + g[:, 2] * g[:, 2]) < 0.25
 
         # Interpolation gradient per field: alpha_v = ea / area2 of the edge opposite v.
         alpha = [ea[(k + 1) % 3] / a2 for k in range(3)]
