@@ -51,6 +51,9 @@ class Mode:
     process_resolution, process_repeats : the ``process`` section's room (lightmap side, timed
         ``ies-bake bake`` processes after one untimed warm-up)
     process_numpy_resolution : the small room both devices bake for the numpy-twin ratio
+    indirect_* : the ``indirect`` section's room (lightmap side, triangles), its error curve
+        (``indirect_rays`` values), the reference run's ray count and the K whose gather rays are
+        timed against raw Embree
     """
 
     name: str
@@ -71,6 +74,11 @@ class Mode:
     process_resolution: int = 1024
     process_repeats: int = 5
     process_numpy_resolution: int = 256
+    indirect_resolution: int = 512
+    indirect_triangles: int = 60_000
+    indirect_rays: tuple = (64, 128, 256, 512, 1024, 2048)
+    indirect_reference_rays: int = 4096
+    indirect_rate_rays: int = 256
 
 
 _BASE = {"triangles": 80_000, "lights": 8, "resolution": 512, "samples": 1, "tile_size": 262144}
@@ -93,7 +101,7 @@ MODES = {
                  "lights": ("lights", [1, 8, 32], {}),
                  "triangles": ("triangles", [1_000, 100_000], {}),
                  "tile_size": ("tile_size", [65536, 262144], {})},
-        point_timeout_s=300.0),
+        point_timeout_s=300.0, indirect_rays=(128, 256, 512, 1024), indirect_reference_rays=2048),
     "smoke": Mode(
         "smoke", repeats=1, shadow_triangles=2_000, shadow_lights=2, shadow_resolution=48, shadow_samples=1,
         kernel_samples=4096, kernel_lights=4, kernel_profile_resolution=64, demo_repeats=1,
@@ -103,7 +111,9 @@ MODES = {
                  "triangles": ("triangles", [1_000, 2_000], {}),
                  "tile_size": ("tile_size", [256, 1024], {})},
         point_timeout_s=120.0, point_repeats=1, point_repeat_below_s=0.0,
-        process_resolution=64, process_repeats=1, process_numpy_resolution=32),
+        process_resolution=64, process_repeats=1, process_numpy_resolution=32,
+        indirect_resolution=32, indirect_triangles=2_000, indirect_rays=(16, 32), indirect_reference_rays=64,
+        indirect_rate_rays=16),
 }
 
 

@@ -62,8 +62,8 @@ def room_albedo(scene, index, texels, *, default_albedo=0.5, albedo=None):
     return np.repeat(rho[:, None], 3, axis=1), np.zeros((len(texels), 3), np.float32)
 
 
-def _bake(scene, K, threads, record=None):
-    s = BakeSettings(resolution=512, samples=2, previews=False, bounces=3, indirect_rays=K, threads=threads)
+def _bake(scene, K, threads, record=None, resolution=512):
+    s = BakeSettings(resolution=resolution, samples=2, previews=False, bounces=3, indirect_rays=K, threads=threads)
     orig = EmbreeVisibility.closest_shifted
     if record is not None:
         def rec(self, o, d):
@@ -98,25 +98,30 @@ def raw_closest(scene, rays, threads) -> float:
     return n / dt
 
 
-def run(quick: bool = False, threads: int | None = None) -> dict:
+def run(quick: bool = False, threads: int | None = None, *, resolution: int = 512, triangles: int = 60_000,
+        rays=None, reference_rays: int | None = None, rate_rays: int = 256) -> dict:
+    """The measurements above as a dict. ``rays``: the error curve's ``indirect_rays`` values;
+    ``reference_rays``: the reference run's; ``rate_rays``: the run whose gather is timed against
+    raw Embree (defaults: the full curve, or the shorter ``quick`` one)."""
     threads = threads or len(os.sched_getaffinity(0))
-    scene = scenes.benchmark_scene(triangles=60_000, lights=8)
+    scene = scenes.benchmark_scene(triangles=triangles, lights=8)
     saved = materials.surface_maps
     materials.surface_maps = room_albedo
     try:
-        out = {"threads": threads, "resolution": 512, "bounces": 3, "albedo": ALBEDO,
+        out = {"threads": threads, "resolution": resolution, "bounces": 3, "albedo": ALBEDO,
                "indirect_scale": BakeSettings().indirect_scale}
-        ref_k = 2048 if quick else 4096
-        _bake(scene, 64, threads)                           # warm-up (kernel build, caches), untimed
-        ref, ref_s = _bake(scene, ref_k, threads)
+        ref_k = reference_rays or (2048 if quick else 4096)
+        _bake(scene, 16, threads, resolution=resolution)    # warm-up (kernel build, caches), untimed
+        ref, ref_s = _bake(scene, ref_k, threads, resolution=resolution)
         tot_ref = ref.instances[0].irradiance.mean(axis=2)
         cov = ref.instances[0].coverage > 0
         out["reference"] = {"indirect_rays": ref_k, "seconds": ref_s,
                             "indirect_share": ref.instances[0].stats["indirect_share"]}
         curve = []
-        for K in ([128, 256, 512, 1024] if quick else [64, 128, 256, 512, 1024, 2048]):
+        curve_rays = rays or ([128, 256, 512, 1024] if quick else [64, 128, 256, 512, 1024, 2048])
+        for K in sorted(set(curve_rays) | {rate_rays}):
             rec = {"on": True, "rays": []}
-            res, secs = _bake(scene, K, threads, record=rec if K == 256 else None)
+            res, secs = _bake(scene, K, threads, record=rec if K == rate_rays else None, resolution=resolution)
             tot = res.instances[0].irradiance.mean(axis=2)
             err = float(np.mean(np.abs(tot[cov] - tot_ref[cov]) / np.maximum(tot_ref[cov], 1e-9)))
             rep = res.report
@@ -125,7 +130,7 @@ def run(quick: bool = False, threads: int | None = None) -> dict:
                      "gather_rays": rep["gather_rays"], "gather_seconds": rep["seconds"]["gather"]
                      + rep["seconds"]["upsample"], "stages": rep["seconds"]}
             curve.append(point)
-            if K == 256:
+            if K == rate_rays:
                 gather_rate = rep["gather_rays"] / (rep["seconds"]["gather"] + rep["seconds"]["upsample"])
                 raw = raw_closest(scene, rec["rays"], threads)
                 out["gather_rays_per_s"] = gather_rate

@@ -30,6 +30,7 @@ SECTIONS = [
     ("demo", "demo"),
     ("scaling", "scaling"),
     ("process", "process"),
+    ("indirect", "indirect"),
 ]
 
 
