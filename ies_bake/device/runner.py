@@ -35,7 +35,7 @@ BUILD_OPTIONS = [f"-DLOCAL_SIZE={LOCAL_SIZE}", f"-DPOSITION_ERROR={POSITION_ERRO
 def kernel_dir() -> Path:
     """The folder holding the ``.cl`` files: ``kernels/`` of a source checkout, else the installed
     ``ies_bake.kernels`` package data."""
-    checkout = Path(__file__).resolve().parent.parent / "kernels"
+    checkout = Path(__file__).resolve().parents[2] / "kernels"     # <repo>/ies_bake/device/runner.py
     if (checkout / KERNEL_FILES[0]).is_file():
         return checkout
     return Path(str(resources.files("ies_bake.kernels")))
