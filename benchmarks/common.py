@@ -11,13 +11,13 @@ import platform
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
-import numpy as np
+from ies_bake.jsonutil import json_default  # the one JSON encoding, re-exported for run.py
+
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
@@ -177,27 +177,11 @@ def answer(obj: dict) -> None:
     print(RESULT_TAG + json.dumps(obj, default=json_default), flush=True)
 
 
-def json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
 def atomic_write(path: Path, data: bytes) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    """``data`` to ``path`` atomically, fsynced: the package's one writer."""
+    from ies_bake import atomic
+
+    atomic.write_bytes(path, data)
 
 
 def bake_settings(**kw):

@@ -2,8 +2,6 @@
 plain-text table, the Markdown for the README, the PNG of scaling curves and targets."""
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 from .common import STAGES
@@ -160,14 +158,8 @@ def plot(res: dict, path) -> None:
         ax.set_xlabel("seconds (median)")
         ax.set_title(f"end-to-end stages, {res['end_to_end']['seconds_total']:.2f} s total", fontsize=9)
     fig.suptitle(f"ies_bake benchmarks ({res['provenance']['mode']}): {_machine(res['provenance'])}", fontsize=9)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
+    from ies_bake import atomic
+
+    with atomic.replacing(Path(path)) as tmp:           # the package's one atomic writer
         fig.savefig(tmp, format="png", dpi=110)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
