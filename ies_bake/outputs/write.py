@@ -107,6 +107,7 @@ class LightmapWriter:
         self.spill: Path | None = None
         self.files: dict[str, tuple[str, str, str]] = {}     # instance name -> spilled file names
         self.written: list[str] = []                          # every instance streamed, in order
+        self.seconds = {"exr": 0.0, "previews": 0.0}         # spent writing during the bake
 
     def __enter__(self) -> "LightmapWriter":
         self.out.parent.mkdir(parents=True, exist_ok=True)
@@ -128,12 +129,14 @@ class LightmapWriter:
         # the files should they collide with another output
         names = (f"{r.name}.exr", f"{r.name}.png", f"{r.name}.lux.png")
         try:
-            _write_instance(self.spill, names, r, self.settings, info)
+            te, tp = _write_instance(self.spill, names, r, self.settings, info)
         except OSError as e:      # name the file the user will look for, not the spill folder's
             where = str(e.filename or "").replace(str(self.spill), str(self.out)) or str(self.out / names[0])
             raise OSError(e.errno, e.strerror or str(e), where) from None
         self.files[r.name] = names
         self.written.append(r.name)
+        self.seconds["exr"] += te
+        self.seconds["previews"] += tp
         return InstanceResult(r.name, r.node, r.width, r.height, None, None, r.stats, {})
 
     def take(self, name: str, names: tuple[str, str, str], folder: Path) -> bool:
@@ -236,7 +239,10 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None,
             pages = write_viewer(stage, {**report, "outputs": written})
             written["viewer"] = [str(out / Path(p).relative_to(stage)) for p in pages]
             times["viewer"] = time.perf_counter() - t
-        # sums over the pool's jobs (they overlap): where the write time goes, not wall time
+        # sums over the pool's jobs (they overlap): where the write time goes, not wall time;
+        # files a LightmapWriter wrote while the bake ran are inside the bake's seconds, listed apart
+        if streamed is not None:
+            times["streamed_during_bake"] = dict(streamed.seconds)
         report["write_seconds"] = times
         report["seconds"] = {**report["seconds"], "write": time.perf_counter() - t0}
         report["cpu_seconds"] = {**report.get("cpu_seconds", {}), "write": time.process_time() - c0}
