@@ -33,13 +33,15 @@ from .device import make_backend
 from .device.limits import PAIR_BUDGET, RAY_BATCH
 from .device.pack import pack_lights
 from .device.runner import pooled_runner
+from .analysis.grids import bake_grids
+from .analysis.stats import surface_stats
 from .indirect import gather_indirect
 from .layout import bands, lightmap_size, tiles
 from .errors import BakeError
 from .guards import MIB, LIGHTMAP_BYTES_PER_TEXEL, LoadLimits
 from .outputs.dilate import dilate
 from .outputs.finite import check_lightmap
-from .outputs.report import bake_report, light_entries, lux_stats
+from .outputs.report import bake_report, light_entries
 from .progress import phase, wants_bar
 from .scene.build import load_scene
 from .scene.model import Scene
@@ -54,8 +56,9 @@ class InstanceResult:
 
     irradiance : (H, W, 3) float32, lux per colour channel, dilated into the padding
     coverage : (H, W) float32 in [0, 1], the covered fraction of each texel (not dilated)
-    stats : texels_covered, lux_min / lux_mean / lux_max (of the texel's mean over R, G, B, over
-            covered texels), samples, invalid_samples, overlap_samples
+    stats : texels_covered, lux_avg (world-area-weighted), lux_min / lux_max, u0, area_m2, lux_mean
+            (the plain texel mean), all photopic lux (ies_bake.analysis.stats), samples,
+            invalid_samples, overlap_samples
     layers : name -> (H, W, 3) float32 lux, stored in the EXR beside R, G, B as ``<name>.R/G/B``
              (``direct`` and ``indirect`` with bounces; ``group.<name>`` per light group)
     """
@@ -76,6 +79,7 @@ class BakeResult:
     settings: BakeSettings
     instances: list
     report: dict = field(default_factory=dict)
+    grids: list = field(default_factory=list)      # ies_bake.analysis.grids.Grid per calculation grid
 
     def instance(self, name: str) -> InstanceResult:
         for r in self.instances:
@@ -133,7 +137,8 @@ class _Lightmap:
         with run.stages("dilate"):
             out = dilate(img, cov, run.settings.padding)
         c = self.counts
-        stats = lux_stats(img, cov)
+        with run.stages("stats"):
+            stats = surface_stats(self.inst, img, cov)
         stats.update(samples=c["samples"], invalid_samples=c["invalid"], overlap_samples=c["overlap"])
         run.totals["samples"] += c["samples"]
         run.totals["invalid_samples"] += c["invalid"]
@@ -350,6 +355,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
             if on_lightmap is not None:
                 run.on_lightmap = on_lightmap
                 results = [_handed_on(run, r) for r in results]
+        grids = bake_grids(scene, settings, vis, backend, stages)     # calculation grids: direct light at points
         kernel_times, reused = {}, False
         if runner is not None:     # read before the runner goes back to the pool
             kernel_times = {"build": runner.times.build_seconds, **runner.times.kernel_seconds}
@@ -359,4 +365,5 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
                          stages, t_start, c_start)
     if indirect is not None:
         report.update(indirect)
-    return BakeResult(scene, settings, results, report)
+    report["grids"] = [g.entry() for g in grids]
+    return BakeResult(scene, settings, results, report, grids)

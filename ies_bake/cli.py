@@ -70,6 +70,14 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
                    help=f"gather indirect light on a 1/F lightmap per axis, 1..16 (default {d.indirect_scale})")
     p.add_argument("--no-previews", action="store_true", help="do not write PNG previews")
     p.add_argument("--no-viewer", action="store_true", help="do not write the index.html viewer page")
+    p.add_argument("--no-report-html", action="store_true", help="do not write report.html")
+    p.add_argument("--work-plane", type=float, default=None, metavar="H",
+                   help="a horizontal calculation grid at height H m (+Y up) over the scene's X/Z bounds")
+    p.add_argument("--grid-border", type=float, default=d.grid_border, metavar="B",
+                   help=f"inset of the work plane from the scene's bounds, m (default {d.grid_border:g})")
+    p.add_argument("--grid-spacing", type=float, default=d.grid_spacing, metavar="S",
+                   help=f"work-plane point spacing, m (default {d.grid_spacing:g}; also grids.json's default)")
+    p.add_argument("--grids", default=None, metavar="grids.json", help="named calculation rectangles (see README)")
     p.add_argument("--json", action="store_true", help="print report.json to stdout")
     p.add_argument("--max-decoded-mb", type=int, default=d.max_decoded_mb, metavar="MB",
                    help=f"budget of decoded glTF accessor data (default {d.max_decoded_mb} MiB)")
@@ -103,6 +111,8 @@ def _settings_from(args, *, default_density: float | None = None, default_bounce
         bounces=default_bounces if args.bounces is None else args.bounces, indirect_rays=(args.indirect_rays if args.indirect_rays is not None
                                                       else default_rays or d.indirect_rays),
         indirect_scale=args.indirect_scale,
+        report_html=not args.no_report_html, work_plane=args.work_plane, grid_border=args.grid_border,
+        grid_spacing=args.grid_spacing, grids=args.grids,
         max_decoded_mb=args.max_decoded_mb, max_triangles=args.max_triangles,
         max_lightmap_mb=args.max_lightmap_mb, max_ies_values=args.max_ies_values,
         **extra,
@@ -184,6 +194,10 @@ def _cmd_bake(args) -> int:
     settings = _settings_from(args, uv_set=args.uv_set, generate_uvs=args.generate_uvs,
                               allow_external=args.allow_external)
     kind = check_scene_format(args.scene, args.lights)     # fail before any work
+    if settings.grids is not None:
+        from .analysis.grids import read_grids
+
+        read_grids(settings.grids, settings.grid_spacing)     # a bad grids.json fails before the bake
     check_output_folder(args.output)      # a foreign, read-only or full output folder fails now
     bar = make_bar()
     try:

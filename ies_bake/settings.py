@@ -92,6 +92,19 @@ class BakeSettings:
       viewer : bool
           Write ``OUT/index.html``, a three.js viewer of the baked glTF with its lightmaps
           (``ies-bake view OUT`` serves it); needs a baked glTF (glTF input).
+      report_html : bool
+          Write ``OUT/report.html`` (luminaire schedule, surface statistics, grids, warnings).
+
+    Calculation grids (virtual surfaces; see ies_bake.analysis.grids):
+      work_plane : float or None
+          Height in world metres (+Y up) of a horizontal grid ``work_plane`` over the scene's
+          X/Z bounds; None: none.
+      grid_border : float
+          Inset of the work plane from the scene's X/Z bounds, metres (>= 0).
+      grid_spacing : float
+          Point spacing of the work plane (and the default of grids.json), metres (> 0).
+      grids : str or None
+          A grids.json file of named rectangles (origin, axes, size, spacing, normal).
 
     Scene loading:
       uv_set : int
@@ -133,6 +146,11 @@ class BakeSettings:
     half: bool = False
     previews: bool = True
     viewer: bool = True
+    report_html: bool = True
+    work_plane: float | None = None
+    grid_border: float = 0.5
+    grid_spacing: float = 0.25
+    grids: str | None = None
     uv_set: int = 1
     generate_uvs: bool = False
     allow_external: bool = False
@@ -179,6 +197,13 @@ class BakeSettings:
             bad("indirect_rays", str(exc))
         if not (1 <= self.indirect_scale <= 16):
             bad("indirect_scale", f"must be in 1..16, got {self.indirect_scale}")
+        if self.work_plane is not None and not (isinstance(self.work_plane, (int, float))
+                                                and not isinstance(self.work_plane, bool) and abs(self.work_plane) < 1e7):
+            bad("work_plane", f"must be a finite height in metres, got {self.work_plane!r}")
+        if isinstance(self.grid_border, bool) or not isinstance(self.grid_border, (int, float)) or not (0 <= self.grid_border < 1e7):
+            bad("grid_border", f"must be a finite number >= 0 metres, got {self.grid_border!r}")
+        if isinstance(self.grid_spacing, bool) or not isinstance(self.grid_spacing, (int, float)) or not (1e-4 <= self.grid_spacing < 1e7):
+            bad("grid_spacing", f"must be a finite number >= 0.0001 metres, got {self.grid_spacing!r}")
         if self.uv_set not in (0, 1):
             bad("uv_set", f"must be 0 or 1, got {self.uv_set}")
         for name in ("max_decoded_mb", "max_triangles", "max_lightmap_mb", "max_ies_values"):

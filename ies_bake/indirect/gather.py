@@ -37,7 +37,7 @@ import numpy as np
 
 from ..device.limits import RAY_BATCH
 from ..outputs.dilate import dilate
-from ..outputs.report import lux_stats
+from ..analysis.stats import area_stats
 from ..scene import materials
 from ..settings import check_rays
 from ..visibility import POSITION_ERROR, TRACER_ERROR, EmbreeVisibility
@@ -223,7 +223,7 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
                 e_dir = direct.reshape(-1, 3)[it.texels].astype(np.float64).mean(axis=1)
                 tot = float((area * (e_ind + e_dir)).sum())
                 mean_ind = float((area * e_ind).sum() / max(area.sum(), 1e-300))
-                stats = lux_stats(r.irradiance, r.coverage)
+                stats = area_stats(r.irradiance, r.coverage, it.fine.area)
                 stats["indirect_share"] = float((area * e_ind).sum() / tot) if tot > 0 else 0.0
                 stats["indirect_error_rms_rel"] = (float(np.sqrt(np.average(it.var, weights=area)) / mean_ind)
                                                    if mean_ind > 0 and area.sum() > 0 else 0.0)

@@ -10,11 +10,15 @@ from ..photometry.sanity import profile_warnings
 
 
 def lux_stats(img: np.ndarray, cov: np.ndarray) -> dict:
+    """Texel statistics of a lightmap: texels_covered, lux_min / lux_mean / lux_max over covered
+    texels, photopic lux (ies_bake.analysis.stats.illuminance; the bake reports the area-weighted
+    figures of analysis.stats.surface_stats, which include these)."""
+    from ..analysis.stats import illuminance
+
     covered = cov > 0
     if not covered.any():
         return {"texels_covered": 0, "lux_min": 0.0, "lux_mean": 0.0, "lux_max": 0.0}
-    # per-texel illuminance as the mean of the RGB channels (white lights: all equal)
-    lux = img[covered].mean(axis=1)
+    lux = illuminance(img[covered])
     return {
         "texels_covered": int(covered.sum()),
         "lux_min": float(lux.min()),

@@ -175,7 +175,9 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None,
     if asset is not None:
         stem = scene_name or (Path(scene.path).stem if scene.path else "scene")
         gltf_name = baked_stem(stem) + ".gltf"
-    extra = dict(extra or {})
+    from ..analysis.files import analysis_files
+
+    extra = {**analysis_files(result), **dict(extra or {})}     # grids/, report.html
     taken = [REPORT, MARKER, *extra]
     if gltf_name:
         taken += [gltf_name, gltf_name[:-5] + ".bin"]
