@@ -100,6 +100,10 @@ def _settings_from(args, *, default_density: float | None = None, default_bounce
     density = args.texel_density
     if density is None:
         density = default_density if default_density is not None else d.texel_density
+    if args.grids is not None:
+        from .analysis.grids import read_grids
+
+        read_grids(args.grids, args.grid_spacing)     # a bad grids.json fails before any work
     return BakeSettings(
         resolution=args.resolution,
         texel_density=density,
@@ -194,10 +198,6 @@ def _cmd_bake(args) -> int:
     settings = _settings_from(args, uv_set=args.uv_set, generate_uvs=args.generate_uvs,
                               allow_external=args.allow_external)
     kind = check_scene_format(args.scene, args.lights)     # fail before any work
-    if settings.grids is not None:
-        from .analysis.grids import read_grids
-
-        read_grids(settings.grids, settings.grid_spacing)     # a bad grids.json fails before the bake
     check_output_folder(args.output)      # a foreign, read-only or full output folder fails now
     bar = make_bar()
     try:

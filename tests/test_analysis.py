@@ -147,6 +147,8 @@ def test_work_plane_and_grids_json_errors(tmp_path):
     bad = {
         '{"grids": [{"name": "a b", "origin": [0,0,0], "u": [1,0,0], "v": [0,0,1], "cols": 2, "rows": 2}]}':
             "/grids/0/name",
+        '{"grids": [{"name": "a", "origin": [0,0,0], "u": [1,0,0], "v": [0,0,1], "cols": 2, "rows": 2}]}':
+            "/grids/0/normal",
         '{"grids": [{"name": "a", "origin": [0,0], "u": [1,0,0], "v": [0,0,1], "cols": 2, "rows": 2}]}':
             "/grids/0/origin",
         '{"grids": [{"name": "a", "origin": [0,0,0], "u": [1,0,0], "v": [1,0,1], "cols": 2, "rows": 2}]}':

@@ -5,7 +5,7 @@ A grid is a rectangle of rows x cols points in world metres (glTF frame, +Y up):
     p(i, j) = origin + j su u + i sv v        i = 0..rows-1, j = 0..cols-1
 
 with unit axes u, v, spacings su, sv (m) and a unit normal n (the side the illuminance is
-measured on; default u x v normalised). Every point gets the direct illuminance on a surface
+measured on; any direction, e.g. tilted for a sloped desk). Every point gets the direct illuminance on a surface
 facing n there, E = sum_l V I_l(w) m_l c_l max(0, n . d) / r^2 (lux per channel), shadowed by
 all geometry. Grids come from:
 
@@ -15,7 +15,7 @@ all geometry. Grids come from:
 - ``--grids grids.json``: ``{"grids": [{"name": "desk", "origin": [x, y, z], "u": [1, 0, 0],
   "v": [0, 0, -1], "size": [Lu, Lv], "spacing": 0.1 or [su, sv], "normal": [0, 1, 0]}]}``,
   size in metres (points along u: floor(Lu / su) + 1), or ``"cols"`` / ``"rows"`` instead of
-  ``size``; ``spacing`` defaults to ``--grid-spacing`` and ``normal`` to u x v.
+  ``size``; ``spacing`` defaults to ``--grid-spacing``; ``normal`` is required.
 
 Evaluation reuses the bake's per-tile device pipeline on the grid points (one sample per
 "texel"): load_samples, contribution, cull, block_rays + Embree occlusion, accumulate. There is
@@ -194,10 +194,9 @@ def read_grids(path, default_spacing: float) -> list[GridSpec]:
                                     f"{json.dumps(c)[:60]}")
                 counts.append(c)
             cols, rows = counts
-        if "normal" in g:
-            normal = _unit(g["normal"], path, f"{at}/normal", "normal")
-        else:
-            normal = tuple(np.cross(u, v) / np.linalg.norm(np.cross(u, v)))
+        if "normal" not in g:       # required: u x v would face down for u = +X, v = +Z
+            raise BakeError(path, f"{at}/normal", "missing (the side the illuminance is measured on)")
+        normal = _unit(g["normal"], path, f"{at}/normal", "normal")
         specs.append(_checked(GridSpec(name, origin, u, v, (su, sv), cols, rows, tuple(float(c) for c in normal)),
                               path, at))
     return specs
