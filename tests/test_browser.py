@@ -60,7 +60,7 @@ class Surface:
         A = np.c_[world[:, [0, 2]], np.ones(len(world))]
         self.coef = np.linalg.lstsq(A, inst.uvs.astype(np.float64), rcond=None)[0]
         assert np.abs(A @ self.coef - inst.uvs).max() < 1e-5
-        self.lux = ies_bake.read_exr(out / f"{name}.exr").rgb.mean(axis=-1)
+        self.lux = ies_bake.read_exr(out / f"{name}.exr").rgb.astype(np.float64) @ np.array([0.2126, 0.7152, 0.0722])     # photopic lux, as the viewer
 
     def uv(self, p):
         return np.array([p[0], p[2], 1.0]) @ self.coef

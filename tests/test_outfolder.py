@@ -105,7 +105,7 @@ def _complete_set(out: Path) -> float:
     """The light multiplier of the one complete set in ``out``; fails on any mixture."""
     report = json.loads((out / "report.json").read_text())
     mult = report["lights"][0]["multiplier"]
-    expect = {MARKER, "report.json"} | {f"{n}{ext}" for n in "abc" for ext in (".exr", ".png", ".lux.png")}
+    expect = {MARKER, "report.json", "report.html"} | {f"{n}{ext}" for n in "abc" for ext in (".exr", ".png", ".lux.png")}
     assert {p.name for p in out.iterdir()} == expect
     assert json.loads((out / MARKER).read_text())["state"] == "complete"
     for n in "abc":

@@ -16,7 +16,7 @@ What the page does: it loads ``OUT/<scene>.baked.gltf`` with GLTFLoader, reads e
 ``gltf.parser.associations``, loads the EXR with EXRLoader and shows it in one of two views:
 **lit** (radiance of a Lambertian surface, albedo x E / pi, albedo = the glTF base colour factor
 x texture, white without a material; exposure in EV, then a tone map and sRGB) or **lux** (the
-mean of R, G, B in false colour on one log10 scale shared by every surface, with a legend). It
+photopic lux (0.2126 R + 0.7152 G + 0.0722 B) in false colour on one log10 scale shared by every surface, with a legend). It
 sets ``document.body.dataset.status`` to ``"ready"`` once every lightmap is loaded and the first
 frame is drawn, or to ``"error: <reason>"`` (also shown on the page). The query string fixes a
 view for screenshots: ``?camera=x,y,z&target=x,y,z&fov=50&view=lit|lux&layer=total&ev=0

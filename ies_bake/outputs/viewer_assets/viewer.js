@@ -2,7 +2,7 @@
 // Written into every bake folder by ies_bake/outputs/viewer.py, which documents the manifest.
 // Units: lightmaps are lux (lm/m^2) per colour channel; the "lit" view shows the radiance of a
 // Lambertian surface, L = albedo * E / pi (cd/m^2), scaled by the exposure; the "lux" view maps
-// the mean of R, G, B to a colour on one log10 scale shared by every surface.
+// the photopic lux (0.2126 R + 0.7152 G + 0.0722 B) to a colour on one log10 scale shared by every surface.
 import * as THREE from 'three';
 import { GLTFLoader } from 'three/addons/loaders/GLTFLoader.js';
 import { EXRLoader } from 'three/addons/loaders/EXRLoader.js';
@@ -86,7 +86,7 @@ uniform float iesbakeLogLo;
 uniform float iesbakeLogHi;
 uniform vec3 iesbakeStops[ ${n} ];
 vec3 iesbakeFalseColour( vec3 e ) {
-  float lux = dot( e, vec3( 1.0 / 3.0 ) );
+  float lux = dot( e, vec3( 0.2126, 0.7152, 0.0722 ) );   // photopic lux (ies_bake.analysis.stats)
   float t = clamp( ( log2( max( lux, 1e-30 ) ) * 0.30102999566 - iesbakeLogLo ) / ( iesbakeLogHi - iesbakeLogLo ), 0.0, 1.0 );
   float x = t * float( ${n - 1} );
   int i = int( min( floor( x ), float( ${n - 2} ) ) );
