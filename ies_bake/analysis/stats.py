@@ -100,13 +100,34 @@ def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = Non
         k = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
         w = (c1 - c0)[tri]
         col, row = c0[tri] + k % w, r0[tri] + k // w
-        poly = np.zeros((tri.shape[0], 3, 2))
-        poly[:, :, :] = xy[tri]
-        count = np.full(tri.shape[0], 3)
-        for axis, lim, below in ((0, col + 1.0, True), (0, col * 1.0, False), (1, row + 1.0, True), (1, row * 1.0, False)):
-            poly, count = _clip(poly, count, axis, lim, below)
-        part = _polygon_areas(poly, count) / n                   # UV units^2
-        area += np.bincount(row * width + col, part * ratio[tri], n)
+        # Most pairs need no clipping: the texel square lies inside the triangle (all four corners
+        # on the inner side of every edge: the whole texel) or outside one edge (nothing).
+        # Only the rest, along the triangles' edges, are clipped.
+        v = xy[tri]                                              # (p, 3, 2)
+        orient = np.sign((v[:, 1, 0] - v[:, 0, 0]) * (v[:, 2, 1] - v[:, 0, 1])
+                         - (v[:, 1, 1] - v[:, 0, 1]) * (v[:, 2, 0] - v[:, 0, 0]))
+        inside_all = np.ones(tri.shape[0], bool)
+        outside_any = np.zeros(tri.shape[0], bool)
+        for e in range(3):
+            pa, pb = v[:, e], v[:, (e + 1) % 3]
+            ex, ey = pb[:, 0] - pa[:, 0], pb[:, 1] - pa[:, 1]
+            side = []
+            for dx in (0.0, 1.0):
+                for dy in (0.0, 1.0):
+                    side.append(orient * (ex * (row + dy - pa[:, 1]) - ey * (col + dx - pa[:, 0])))
+            side = np.stack(side)
+            inside_all &= (side > 0).all(axis=0)
+            outside_any |= (side <= 0).all(axis=0)
+        part = np.where(inside_all, 1.0, 0.0)
+        edge = np.flatnonzero(~inside_all & ~outside_any)
+        if edge.size:
+            poly = v[edge].copy()
+            count = np.full(edge.size, 3)
+            ce, re = col[edge].astype(np.float64), row[edge].astype(np.float64)
+            for axis, lim, below in ((0, ce + 1.0, True), (0, ce, False), (1, re + 1.0, True), (1, re, False)):
+                poly, count = _clip(poly, count, axis, lim, below)
+            part[edge] = _polygon_areas(poly, count)
+        area += np.bincount(row * width + col, part / n * ratio[tri], n)      # UV units^2 x m^2 per UV unit^2
         a = b
     if coverage is not None:
         area[np.asarray(coverage).reshape(n) <= 0] = 0.0
