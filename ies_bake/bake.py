@@ -366,4 +366,6 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
     if indirect is not None:
         report.update(indirect)
     report["grids"] = [g.entry() for g in grids]
+    if grids and settings.bounces > 0:
+        report["warnings"].append("calculation grids hold direct light only: bounced light is not gathered at grid points")
     return BakeResult(scene, settings, results, report, grids)

@@ -174,13 +174,16 @@ def _print_bake_summary(report: dict, out: Path) -> None:
     width = max([len(r["name"]) for r in report["instances"]] + [8])
     for r in report["instances"]:
         print(f"  {r['name']:<{width}}  {r['width']:>4}x{r['height']:<4}  "
-              f"lux min {r['lux_min']:9.2f}  mean {r['lux_mean']:9.2f}  max {r['lux_max']:9.2f}")
+              f"lux min {r['lux_min']:9.2f}  avg {r.get('lux_avg', r['lux_mean']):9.2f}  max {r['lux_max']:9.2f}")
     s = report["seconds"]
     culled = report["pairs_culled"] / report["pairs"] * 100 if report["pairs"] else 0.0
     print(f"  {report['pairs']:,} texel-light pairs, {culled:.1f}% culled before tracing, "
           f"{report['rays']:,} shadow rays; bake {s.get('total', 0):.2f} s, write {s.get('write', 0):.2f} s")
     for w in report.get("warnings", []):  # on stderr, once each: stdout stays the summary
         print(f"  warning: {printable(w)}", file=sys.stderr)
+    for g in report.get("grids", []):
+        print(f"  grid {g['name']}: {g['rows']}x{g['cols']} points, Eavg {g['lux_avg']:.2f} lx, U0 {g['u0']:.3f}, "
+              f"Ud {g['ud']:.3f}")
     outs = report.get("outputs", {})
     if outs.get("gltf"):
         print(f"  baked scene: {outs['gltf']}")

@@ -200,3 +200,14 @@ def test_texel_areas_sum_to_the_world_area_of_a_tilted_irregular_mesh():
         a = texel_areas(inst, W, H)
         assert a.shape == (H, W) and a.min() >= 0
         assert a.sum() == pytest.approx(world, rel=1e-9)
+
+
+def test_grids_with_bounces_are_direct_light_and_say_so():
+    I, lpos = 200.0, np.array([0.0, 1.2, 0.0])
+    sc = scene([_floor()], [light(isotropic_profile(I), lpos)])
+    direct = bake(sc, _settings(work_plane=0.0, grid_spacing=0.5))
+    bounced = bake(sc, _settings(work_plane=0.0, grid_spacing=0.5, bounces=1, indirect_rays=16))
+    assert np.array_equal(direct.grids[0].rgb, bounced.grids[0].rgb)
+    assert bounced.report["grids"][0]["light"] == "direct"
+    assert any("grids hold direct light only" in w for w in bounced.report["warnings"])
+    assert not any("grids" in w for w in direct.report["warnings"])
