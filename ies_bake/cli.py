@@ -70,6 +70,14 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
                    help=f"gather indirect light on a 1/F lightmap per axis, 1..16 (default {d.indirect_scale})")
     p.add_argument("--no-previews", action="store_true", help="do not write PNG previews")
     p.add_argument("--no-viewer", action="store_true", help="do not write the index.html viewer page")
+    p.add_argument("--no-report-html", action="store_true", help="do not write report.html")
+    p.add_argument("--work-plane", type=float, default=None, metavar="H",
+                   help="a horizontal calculation grid at height H m (+Y up) over the scene's X/Z bounds")
+    p.add_argument("--grid-border", type=float, default=d.grid_border, metavar="B",
+                   help=f"inset of the work plane from the scene's bounds, m (default {d.grid_border:g})")
+    p.add_argument("--grid-spacing", type=float, default=d.grid_spacing, metavar="S",
+                   help=f"work-plane point spacing, m (default {d.grid_spacing:g}; also grids.json's default)")
+    p.add_argument("--grids", default=None, metavar="grids.json", help="named calculation rectangles (see README)")
     p.add_argument("--json", action="store_true", help="print report.json to stdout")
     p.add_argument("--max-decoded-mb", type=int, default=d.max_decoded_mb, metavar="MB",
                    help=f"budget of decoded glTF accessor data (default {d.max_decoded_mb} MiB)")
@@ -92,6 +100,10 @@ def _settings_from(args, *, default_density: float | None = None, default_bounce
     density = args.texel_density
     if density is None:
         density = default_density if default_density is not None else d.texel_density
+    if args.grids is not None:
+        from .analysis.grids import read_grids
+
+        read_grids(args.grids, args.grid_spacing)     # a bad grids.json fails before any work
     return BakeSettings(
         resolution=args.resolution,
         texel_density=density,
@@ -103,6 +115,8 @@ def _settings_from(args, *, default_density: float | None = None, default_bounce
         bounces=default_bounces if args.bounces is None else args.bounces, indirect_rays=(args.indirect_rays if args.indirect_rays is not None
                                                       else default_rays or d.indirect_rays),
         indirect_scale=args.indirect_scale,
+        report_html=not args.no_report_html, work_plane=args.work_plane, grid_border=args.grid_border,
+        grid_spacing=args.grid_spacing, grids=args.grids,
         max_decoded_mb=args.max_decoded_mb, max_triangles=args.max_triangles,
         max_lightmap_mb=args.max_lightmap_mb, max_ies_values=args.max_ies_values,
         **extra,
@@ -160,13 +174,16 @@ def _print_bake_summary(report: dict, out: Path) -> None:
     width = max([len(r["name"]) for r in report["instances"]] + [8])
     for r in report["instances"]:
         print(f"  {r['name']:<{width}}  {r['width']:>4}x{r['height']:<4}  "
-              f"lux min {r['lux_min']:9.2f}  mean {r['lux_mean']:9.2f}  max {r['lux_max']:9.2f}")
+              f"lux min {r['lux_min']:9.2f}  avg {r.get('lux_avg', r['lux_mean']):9.2f}  max {r['lux_max']:9.2f}")
     s = report["seconds"]
     culled = report["pairs_culled"] / report["pairs"] * 100 if report["pairs"] else 0.0
     print(f"  {report['pairs']:,} texel-light pairs, {culled:.1f}% culled before tracing, "
           f"{report['rays']:,} shadow rays; bake {s.get('total', 0):.2f} s, write {s.get('write', 0):.2f} s")
     for w in report.get("warnings", []):  # on stderr, once each: stdout stays the summary
         print(f"  warning: {printable(w)}", file=sys.stderr)
+    for g in report.get("grids", []):
+        print(f"  grid {g['name']}: {g['rows']}x{g['cols']} points, Eavg {g['lux_avg']:.2f} lx, U0 {g['u0']:.3f}, "
+              f"Ud {g['ud']:.3f}")
     outs = report.get("outputs", {})
     if outs.get("gltf"):
         print(f"  baked scene: {outs['gltf']}")
