@@ -88,7 +88,7 @@ class BakeResult:
 
 
 @dataclass
-class _Run:
+class TileRun:
     """What every tile of one bake shares: settings, backends, buffers, counters."""
 
     settings: BakeSettings
@@ -114,18 +114,24 @@ class _Run:
 
 
 
-class _Lightmap:
-    """One instance's lightmap while its bands are baked: (H*W, 3) lux, (H*W,) coverage, counts."""
+class Lightmap:
+    """One instance's lightmap while its bands are baked: (H*W, 3) lux, (H*W,) coverage, counts.
 
-    def __init__(self, index: int, inst, W: int, H: int):
+    rows : (r0, r1) to hold only texel rows r0..r1-1 (a distributed task's part; ``offset`` =
+           r0 * W is subtracted from the band's pixel indices), or None for the whole map.
+    magnitudes : the instance's :func:`triangle_magnitudes` when the caller already has them."""
+
+    def __init__(self, index: int, inst, W: int, H: int, rows=None, magnitudes=None):
         self.index, self.inst, self.W, self.H = index, inst, W, H
+        r0, r1 = rows if rows is not None else (0, H)
+        self.offset = r0 * W
         # (m,) float32 metres per triangle: the ray offsets' error bound needs each sample's
-        self.magnitudes = triangle_magnitudes(inst.positions, inst.triangles)
-        self.img = np.zeros((H * W, 3), np.float32)
-        self.cov = np.zeros(H * W, np.float32)
+        self.magnitudes = triangle_magnitudes(inst.positions, inst.triangles) if magnitudes is None else magnitudes
+        self.img = np.zeros(((r1 - r0) * W, 3), np.float32)
+        self.cov = np.zeros((r1 - r0) * W, np.float32)
         self.counts = {"samples": 0, "invalid": 0, "overlap": 0}
 
-    def finish(self, run: _Run) -> InstanceResult:
+    def finish(self, run: TileRun) -> InstanceResult:
         np.clip(self.cov, 0.0, 1.0, out=self.cov)
         img = self.img.reshape(self.H, self.W, 3)
         cov = self.cov.reshape(self.H, self.W)
@@ -143,27 +149,43 @@ class _Lightmap:
         return InstanceResult(self.inst.name, self.inst.node, self.W, self.H, out, cov, stats)
 
 
-def _bake_bands(run: _Run, scene, sizes, bands) -> list:
+def tile_limit(settings: BakeSettings, lights: int) -> int:
+    """Samples per tile: ``settings.tile_size``, within the pair budget of ``lights`` lights."""
+    return max(settings.samples ** 2, min(settings.tile_size, PAIR_BUDGET // max(lights, 1)))
+
+
+def bake_band(run: TileRun, tex, lm: Lightmap) -> None:
+    """One band of texel rows (``tex``, from Rasterizer.rows) into ``lm``, tile by tile: the work
+    the local loop and a distributed task (ies_bake.distributed) share."""
+    lm.counts["overlap"] += int(tex.overlap_samples)
+    with run.stages("tiles"):
+        spans = list(tiles(tex.pixel, run.tile_limit))
+    for a, b, starts in spans:
+        _bake_tile(run, tex, a, b, starts, lm)
+
+
+def finish_lightmap(run: TileRun, lm: Lightmap) -> InstanceResult:
+    """``lm`` finished (dilated, stats) and handed on (see bake's ``on_lightmap``)."""
+    return _handed_on(run, lm.finish(run))
+
+
+def _bake_bands(run: TileRun, scene, sizes, bands) -> list:
     """Every instance's :class:`InstanceResult`, from the band source ``bands`` (see _bands)."""
     results, current = [], None
     for i, r0, r1, tex in bands:
         if current is None or current.index != i:
             if current is not None:
-                results.append(_handed_on(run, current.finish(run)))
-            current = _Lightmap(i, scene.instances[i], *sizes[i])
-        current.counts["overlap"] += int(tex.overlap_samples)
-        with run.stages("tiles"):
-            spans = list(tiles(tex.pixel, run.tile_limit))
-        for a, b, starts in spans:
-            _bake_tile(run, tex, a, b, starts, current)
+                results.append(finish_lightmap(run, current))
+            current = Lightmap(i, scene.instances[i], *sizes[i])
+        bake_band(run, tex, current)
         if run.bar is not None:
             run.bar.update((r1 - r0) * current.W)
     if current is not None:
-        results.append(_handed_on(run, current.finish(run)))
+        results.append(finish_lightmap(run, current))
     return results
 
 
-def _handed_on(run: _Run, result: InstanceResult) -> InstanceResult:
+def _handed_on(run: TileRun, result: InstanceResult) -> InstanceResult:
     """The result kept for the BakeResult: ``run.on_lightmap``'s (e.g. written and its arrays
     dropped, so finished lightmaps do not pile up in memory) or the result itself."""
     if run.on_lightmap is None:
@@ -171,7 +193,7 @@ def _handed_on(run: _Run, result: InstanceResult) -> InstanceResult:
     return run.on_lightmap(result, run.light_info)
 
 
-def _bake_tile(run: _Run, tex, a: int, b: int, starts: np.ndarray, lm: _Lightmap) -> None:
+def _bake_tile(run: TileRun, tex, a: int, b: int, starts: np.ndarray, lm: Lightmap) -> None:
     """Samples [a, b) of a band (whole texels, whose first samples are at a + ``starts``): inside
     test, contribution, cull, shadows, accumulation into the lightmap ``lm``."""
     settings, stages, backend, vis, totals = run.settings, run.stages, run.backend, run.vis, run.totals
@@ -219,7 +241,7 @@ def _bake_tile(run: _Run, tex, a: int, b: int, starts: np.ndarray, lm: _Lightmap
     with stages("accumulate"):
         start = np.r_[starts, k].astype(np.int32)
         e = backend.accumulate(start, valid, weight=weight)
-        texel = pixel[starts]
+        texel = pixel[starts] - lm.offset if lm.offset else pixel[starts]
         img[texel] = e[:, :3]
         cov[texel] = e[:, 3]
 
@@ -257,7 +279,7 @@ def _check_lightmap_budget(scene, sizes, settings: BakeSettings) -> None:
 
 
 def bake(scene, settings: BakeSettings | None = None, *, progress=None,
-         on_lightmap=None) -> BakeResult:
+         on_lightmap=None, client=None) -> BakeResult:
     """Bake direct irradiance lightmaps.
 
     scene : a :class:`ies_bake.scene.Scene`, or a path to a .gltf/.glb (loaded with the settings'
@@ -271,6 +293,8 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
             ``{"lights": the report's light list, "uv_set": the baked TEXCOORD set}``); what it returns
             is kept in the result. :class:`ies_bake.outputs.write.LightmapWriter` writes the files
             there and drops the arrays, so memory holds one finished lightmap, not all of them.
+    client : a ``distributed.Client``: the direct pass runs as tasks on its cluster
+            (:mod:`ies_bake.distributed`), bit-identical to the local bake; bounces run here.
 
     Returns a :class:`BakeResult`; nothing is written (see :func:`write_outputs`).
     """
@@ -298,9 +322,12 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
     # ExitStack, not try/finally: the exception reaches pooled_runner, which then discards the
     # runner instead of pooling it. Callbacks run last-registered first, so the backend hands its
     # mappings back before the runner is released, and the helper is stopped last.
+    # on a cluster the workers trace and light the direct pass: the BVH and the device are
+    # needed here only for the bounces
+    local = client is None or settings.bounces > 0
     with ExitStack() as exits:
         exits.callback(_stop_helper, helper, vis_state)
-        if settings.shadows or settings.inside_rays > 0:
+        if (settings.shadows or settings.inside_rays > 0) and local:
             vis_state["job"] = helper.submit(EmbreeVisibility, scene, threads=settings.threads)
         with stages("profiles"):
             grid_cache: dict[int, object] = {}
@@ -313,37 +340,50 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
 
             pack = pack_lights(scene.lights, grid_for)
             light_info = light_entries(scene, pack) if on_lightmap is not None else []
-        with stages("kernel_build"):
-            runner = None
-            if settings.device != "numpy":
-                runner = exits.enter_context(pooled_runner(settings.device))
-            backend = make_backend(pack, settings.device, runner=runner)
-            exits.callback(backend.close)
-        band_source = bands(scene, sizes, settings, stages, helper)
-        first = next(band_source, None)              # rasterised here, while the helper builds the BVH
+        runner = backend = tasks = None
+        if local:
+            with stages("kernel_build"):
+                if settings.device != "numpy":
+                    runner = exits.enter_context(pooled_runner(settings.device))
+                backend = make_backend(pack, settings.device, runner=runner)
+                exits.callback(backend.close)
+        if client is None:
+            band_source = bands(scene, sizes, settings, stages, helper)
+            first = next(band_source, None)          # rasterised here, while the helper builds the BVH
+        else:
+            from .distributed import plan_tasks
+
+            tasks = plan_tasks(client, sizes, settings)
         vis = None
         if vis_state["job"] is not None:
             with stages("bvh_build"):
                 vis = vis_state["vis"] = vis_state["job"].result()
 
         L = pack.count
-        S = settings.samples
         bar = None
+        total, unit = (sum(w * h for w, h in sizes), "texel") if tasks is None else (len(tasks), "task")
         if shared_bar is not None:
-            phase(shared_bar, "baking", sum(w * h for w, h in sizes), "texel")
+            phase(shared_bar, "baking", total, unit)
         elif wants_bar(progress):
             from tqdm import tqdm     # imported only when a bar will show (~20 ms of imports otherwise)
 
-            bar = tqdm(total=sum(w * h for w, h in sizes), unit="texel", unit_scale=True, desc="baking",
-                       leave=False)
+            bar = tqdm(total=total, unit=unit, unit_scale=True, desc="baking", leave=False)
             exits.callback(bar.close)
         # with bounces every direct map is still needed by the gathers: they are handed on after
         hand_on = on_lightmap if settings.bounces == 0 else None
-        run = _Run(settings, backend, vis, float(settings.shadow_bias or 0.0), L,
-                   max(S * S, min(settings.tile_size, PAIR_BUDGET // max(L, 1))), stages,
+        run = TileRun(settings, backend, vis, float(settings.shadow_bias or 0.0), L,
+                   tile_limit(settings, L), stages,
                    shared_bar if shared_bar is not None else bar, hand_on,
                    {"lights": light_info, "uv_set": int(scene.uv_set)})
-        results = _bake_bands(run, scene, sizes, itertools.chain([first] if first else [], band_source))
+        cluster = None
+        if tasks is None:
+            results = _bake_bands(run, scene, sizes, itertools.chain([first] if first else [], band_source))
+        else:
+            from .distributed import bake_tasks
+
+            results, cluster = bake_tasks(client, run, scene, sizes, tasks)
+            workers_device = cluster.pop("backend")
+            backend = backend or workers_device         # the workers' device, for the report
         indirect = None
         if settings.bounces > 0:       # bounced light on top of the finished direct maps
             indirect = gather_indirect(scene, results, settings, vis, runner, None, stages)
@@ -359,4 +399,6 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
                          stages, t_start, c_start)
     if indirect is not None:
         report.update(indirect)
+    if cluster is not None:
+        report["distributed"] = cluster
     return BakeResult(scene, settings, results, report)

@@ -80,6 +80,36 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
     _add_ies_limit(p)
 
 
+def _add_cluster_options(p: argparse.ArgumentParser) -> None:
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, metavar="N",
+                       help="bake on a local Dask cluster of N worker processes (needs ies_bake[distributed])")
+    where.add_argument("--scheduler", metavar="ADDR",
+                       help="bake on a running Dask cluster: tcp://HOST:PORT or a dask --scheduler-file")
+    p.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
+                   help="seconds to reach the scheduler and find a worker before giving up (default 30)")
+
+
+def _cluster(args):
+    """A context giving the Dask client of --workers / --scheduler, or None without them."""
+    from contextlib import nullcontext
+
+    from .errors import BakeError
+
+    if args.workers is None and args.scheduler is None:
+        return nullcontext(None)
+    if args.workers is not None and not 1 <= args.workers <= 1024:
+        raise BakeError(None, "--workers", f"must be in 1..1024, got {args.workers}")
+    if not args.connect_timeout > 0:
+        raise BakeError(None, "--connect-timeout", f"must be > 0 seconds, got {args.connect_timeout:g}")
+    try:
+        from .distributed import cluster_client
+    except ImportError as exc:
+        raise BakeError(None, "--workers" if args.workers is not None else "--scheduler",
+                        f"Dask is not installed ({exc}): pip install \"ies_bake[distributed]\"") from None
+    return cluster_client(args.workers, args.scheduler, args.connect_timeout)
+
+
 def _add_ies_limit(p: argparse.ArgumentParser) -> None:
     d = BakeSettings()
     p.add_argument("--max-ies-values", type=int, default=d.max_ies_values, metavar="N",
@@ -129,6 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--generate-uvs", action="store_true", help="generate lightmap UVs with xatlas where missing")
     p.add_argument("--allow-external", action="store_true",
                    help="allow URIs outside the asset's folder (local files only; never the network)")
+    _add_cluster_options(p)
     _add_bake_options(p)
 
     p = sub.add_parser("demo", help="build the built-in furnished room with six IES luminaires and bake it")
@@ -195,8 +226,9 @@ def _cmd_bake(args) -> int:
             load_s = time.perf_counter() - t0
             if bar is not None:
                 bar.update(1)
-        with LightmapWriter(args.output, settings) as writer:   # finished lightmaps go to disk at once
-            result = bake(scene, settings, progress=bar, on_lightmap=writer)
+        with _cluster(args) as client, LightmapWriter(args.output, settings) as writer:
+            # finished lightmaps go to disk at once, written here (never by a worker)
+            result = bake(scene, settings, progress=bar, on_lightmap=writer, client=client)
             if load_s is not None:    # loaded here, not by bake(): count it as the bake's load stage
                 sec = result.report["seconds"]
                 sec["load"] = sec.get("load", 0.0) + load_s

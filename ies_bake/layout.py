@@ -54,12 +54,9 @@ def tiles(pixel: np.ndarray, limit: int):
         a, i0 = cut, j
 
 
-def bands(scene, sizes, settings: BakeSettings, stages, helper: ThreadPoolExecutor):
-    """Yield (instance index, r0, r1, Texels) for every band of texel rows of every instance, in
-    order. The first band is rasterised on the calling thread (while the helper builds the BVH);
-    from then on the next band, of this instance or the next (Rasterizer setup included), is
-    rasterised on the helper thread while the caller lights and traces the current one. One band
-    ahead at most, so memory holds two bands."""
+def band_jobs(sizes, settings: BakeSettings) -> list:
+    """(instance index, r0, r1) of every band of texel rows, in order: about ``tile_size``
+    samples a band, the very first a quarter band."""
     S = settings.samples
     jobs = []
     for i, (W, H) in enumerate(sizes):
@@ -70,6 +67,17 @@ def bands(scene, sizes, settings: BakeSettings, stages, helper: ThreadPoolExecut
             r1 = min(H, r0 + (max(1, band // 4) if not jobs else band))
             jobs.append((i, r0, r1))
             r0 = r1
+    return jobs
+
+
+def bands(scene, sizes, settings: BakeSettings, stages, helper: ThreadPoolExecutor):
+    """Yield (instance index, r0, r1, Texels) for every band of texel rows of every instance, in
+    order. The first band is rasterised on the calling thread (while the helper builds the BVH);
+    from then on the next band, of this instance or the next (Rasterizer setup included), is
+    rasterised on the helper thread while the caller lights and traces the current one. One band
+    ahead at most, so memory holds two bands."""
+    S = settings.samples
+    jobs = band_jobs(sizes, settings)
     prepared: dict[int, Rasterizer] = {}
 
     def rasterise(j):            # never runs on two threads at once: job j + 1 starts after job j
