@@ -54,6 +54,7 @@ class Mode:
     indirect_* : the ``indirect`` section's room (lightmap side, triangles), its error curve
         (``indirect_rays`` values), the reference run's ray count and the K whose gather rays are
         timed against raw Embree
+    distributed_* : the ``distributed`` section's room (lightmap side, triangles, lights)
     """
 
     name: str
@@ -79,6 +80,9 @@ class Mode:
     indirect_rays: tuple = (64, 128, 256, 512, 1024, 2048)
     indirect_reference_rays: int = 4096
     indirect_rate_rays: int = 256
+    distributed_resolution: int = 2048
+    distributed_triangles: int = 2_448
+    distributed_lights: int = 8
 
 
 _BASE = {"triangles": 80_000, "lights": 8, "resolution": 512, "samples": 1, "tile_size": 262144}
@@ -101,7 +105,8 @@ MODES = {
                  "lights": ("lights", [1, 8, 32], {}),
                  "triangles": ("triangles", [1_000, 100_000], {}),
                  "tile_size": ("tile_size", [65536, 262144], {})},
-        point_timeout_s=300.0, indirect_rays=(128, 256, 512, 1024), indirect_reference_rays=2048),
+        point_timeout_s=300.0, indirect_rays=(128, 256, 512, 1024), indirect_reference_rays=2048,
+        distributed_resolution=1024),
     "smoke": Mode(
         "smoke", repeats=1, shadow_triangles=2_000, shadow_lights=2, shadow_resolution=48, shadow_samples=1,
         kernel_samples=4096, kernel_lights=4, kernel_profile_resolution=64, demo_repeats=1,
@@ -113,7 +118,7 @@ MODES = {
         point_timeout_s=120.0, point_repeats=1, point_repeat_below_s=0.0,
         process_resolution=64, process_repeats=1, process_numpy_resolution=32,
         indirect_resolution=32, indirect_triangles=2_000, indirect_rays=(16, 32), indirect_reference_rays=64,
-        indirect_rate_rays=16),
+        indirect_rate_rays=16, distributed_resolution=64, distributed_triangles=1_000, distributed_lights=2),
 }
 
 

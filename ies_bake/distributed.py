@@ -178,6 +178,7 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
         scene_bytes = len(pickle.dumps(scene, protocol=pickle.HIGHEST_PROTOCOL))
         scene_f = client.scatter(scene, broadcast=True, hash=False)
     token = scene_f.key
+    arg_bytes = len(pickle.dumps((settings, token, sizes, tasks[0] if tasks else []), protocol=pickle.HIGHEST_PROTOCOL))
     futures = [client.submit(bake_span, scene_f, settings, token, sizes, span, pure=False,
                              key=f"ies-bake-span-{n}-{token}") for n, span in enumerate(tasks)]
     index = {f.key: n for n, f in enumerate(futures)}
@@ -227,7 +228,7 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
             client.cancel([f for f in futures if f.key in index])
         client.cancel([scene_f])
     report = {"workers": dict(sorted(workers.items())), "tasks": len(tasks),
-              "bytes_per_task": result_bytes / max(len(tasks), 1), "scene_bytes": scene_bytes,
+              "bytes_per_task": result_bytes / max(len(tasks), 1), "task_arg_bytes": arg_bytes, "scene_bytes": scene_bytes,
               "bounces_on": "client", "backend": _Device(device or {"backend": settings.device})}
     return results, report
 
