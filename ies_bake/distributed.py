@@ -22,6 +22,7 @@ is used.
 from __future__ import annotations
 
 from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 import importlib.metadata
 import logging
@@ -32,6 +33,7 @@ import pickle
 import threading
 import time
 
+import dask
 import distributed
 import numpy as np
 
@@ -48,6 +50,8 @@ from .visibility import EmbreeVisibility, triangle_magnitudes
 TASKS_PER_WORKER = 4
 #: Scenes a worker keeps built (BVH, device, grids) at once; older ones are closed.
 SCENES_KEPT = 2
+#: Thread caps dask puts in a worker process's environment (distributed.nanny.pre-spawn-environ).
+THREAD_CAPS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 
 # ------------------------------------------------------------------------------------------------
 # worker side
@@ -79,6 +83,8 @@ class _WorkerScene:
                            tile_limit(settings, pack.count), Stages(), None)
         self.magnitudes: dict[int, np.ndarray] = {}
         self.raster: tuple | None = None    # (instance index, Rasterizer) of the last instance
+        # rasterises a task's next band while its current one is lit and traced (as layout.bands)
+        self.helper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ies_bake-worker-raster")
 
     def rasterizer(self, i: int, W: int, H: int) -> Rasterizer:
         if self.raster is None or self.raster[0] != i:
@@ -92,6 +98,7 @@ class _WorkerScene:
         return Lightmap(i, inst, W, H, rows=(r0, r1), magnitudes=self.magnitudes[i])
 
     def close(self) -> None:
+        self.helper.shutdown(wait=True)
         self.backend.close()
         if self.vis is not None:
             self.vis.close()
@@ -124,10 +131,17 @@ def bake_span(scene, settings, token: str, sizes: list, span: list) -> dict:
         run = ws.run
         before = dict(run.totals)
         parts = []
-        for i, r0, r1 in span:
-            W, H = sizes[i]
-            lm = ws.lightmap(i, W, H, r0, r1)
-            bake_band(run, ws.rasterizer(i, W, H).rows(r0, r1), lm)
+
+        def rasterise(j):        # never on two threads at once: band j + 1 starts after band j
+            i, r0, r1 = span[j]
+            return ws.rasterizer(i, *sizes[i]).rows(r0, r1)
+
+        ahead = None
+        for j, (i, r0, r1) in enumerate(span):
+            tex = rasterise(j) if ahead is None else ahead.result()
+            ahead = ws.helper.submit(rasterise, j + 1) if j + 1 < len(span) else None
+            lm = ws.lightmap(i, *sizes[i], r0, r1)
+            bake_band(run, tex, lm)
             parts.append((i, r0, r1, lm.img, lm.cov, dict(lm.counts)))
         totals = {k: run.totals[k] - before[k] for k in run.totals}
     try:
@@ -265,9 +279,14 @@ def cluster_client(workers: int | None = None, scheduler: str | None = None, con
     logging.getLogger("distributed").setLevel(logging.ERROR)   # the CLI's stderr is for the bar and errors
     try:
         if workers is not None:
-            cluster = distributed.LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
-                                               dashboard_address=None,
-                                               silence_logs=logging.CRITICAL)
+            # dask caps OpenMP/BLAS at one thread in worker processes, which halves Embree's speed
+            # here (measured): a task is meant to keep every core busy, so the workers keep the
+            # environment the user gave
+            environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
+                       if k not in THREAD_CAPS}
+            with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+                cluster = distributed.LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
+                                                   dashboard_address=None, silence_logs=logging.CRITICAL)
             client = distributed.Client(cluster, timeout=connect_timeout)
             where = f"the local cluster of {workers} workers"
         else:

@@ -4,7 +4,7 @@ processes against the plain local bake of the same scene and settings, and the b
 - ``local_seconds``: ``bake(scene, settings)`` in this process, after one untimed warm-up bake
   (so the OpenCL program comes from the binary cache, as on a worker);
 - ``workers_1_seconds`` / ``workers_2_seconds``: ``bake(scene, settings, client=...)`` on a fresh
-  ``LocalCluster(n_workers=N, threads_per_worker=1)``, the first bake of the cluster: the worker
+  ``LocalCluster`` of ``--workers N`` (ies_bake.distributed.cluster_client), the first bake of the cluster: the worker
   side's BVH, OpenCL program and profile grids are built inside it (the cluster's start is not);
   ``overhead_1_worker`` = workers_1 / local - 1 (target <= 10 %), ``speedup_2_workers`` = local /
   workers_2 (2 cores are shared by both workers and the client, and each task already keeps every
@@ -17,7 +17,6 @@ processes against the plain local bake of the same scene and settings, and the b
 """
 from __future__ import annotations
 
-import logging
 import pickle
 import time
 
@@ -44,9 +43,8 @@ SUMMARY_ROWS = [
 
 
 def run(mode, ctx) -> dict:
-    import distributed
-
     from ies_bake import bake
+    from ies_bake.distributed import cluster_client
     from ies_bake.settings import BakeSettings
 
     ctx.log(TITLE)
@@ -60,9 +58,7 @@ def run(mode, ctx) -> dict:
            "lights": mode.distributed_lights, "local_seconds": time.perf_counter() - t0,
            "scene_bytes": len(pickle.dumps(scene, protocol=pickle.HIGHEST_PROTOCOL)), "bit_identical": True}
     for n in (1, 2):
-        with distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                                      silence_logs=logging.CRITICAL) as cluster, \
-                distributed.Client(cluster) as client:
+        with cluster_client(workers=n) as client:       # the LocalCluster of `--workers N`
             client.wait_for_workers(n, timeout=120)
             t0 = time.perf_counter()
             out = bake(scene, settings, client=client)
