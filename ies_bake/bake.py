@@ -294,7 +294,8 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
             is kept in the result. :class:`ies_bake.outputs.write.LightmapWriter` writes the files
             there and drops the arrays, so memory holds one finished lightmap, not all of them.
     client : a ``distributed.Client``: the direct pass runs as tasks on its cluster
-            (:mod:`ies_bake.distributed`), bit-identical to the local bake; bounces run here.
+            (:mod:`ies_bake.distributed`), bit-identical to the local bake; so do the bounces' gathers, one
+            pass a bounce (the maps between them are made here).
 
     Returns a :class:`BakeResult`; nothing is written (see :func:`write_outputs`).
     """
@@ -375,7 +376,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
                    tile_limit(settings, L), stages,
                    shared_bar if shared_bar is not None else bar, hand_on,
                    {"lights": light_info, "uv_set": int(scene.uv_set)})
-        cluster = None
+        cluster = remote = None
         if tasks is None:
             results = _bake_bands(run, scene, sizes, itertools.chain([first] if first else [], band_source))
         else:
@@ -384,9 +385,13 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
             results, cluster = bake_tasks(client, run, scene, sizes, tasks)
             workers_device = cluster.pop("backend")
             backend = backend or workers_device         # the workers' device, for the report
+            remote = cluster.pop("remote", None)        # the bounces' gathers run on the cluster too
+            if remote is not None:
+                exits.callback(remote.close)
         indirect = None
         if settings.bounces > 0:       # bounced light on top of the finished direct maps
-            indirect = gather_indirect(scene, results, settings, vis, runner, None, stages)
+            indirect = gather_indirect(scene, results, settings, vis, runner, None, stages,
+                                       remote=remote if cluster is not None else None)
             if on_lightmap is not None:
                 run.on_lightmap = on_lightmap
                 results = [_handed_on(run, r) for r in results]

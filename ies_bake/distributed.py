@@ -14,7 +14,12 @@ Why bit-identical: a texel's value depends only on its own samples (bake.py), ev
 by the same code on the same kind of device, and the client copies each part into its own rows:
 neither the partition into tasks, the number of workers nor the order tasks finish in changes a
 bit. A task lost with its worker is run again elsewhere by the scheduler (its result is the same).
-Bounces run on the client, over the merged direct maps (see README "Baking on a Dask cluster").
+
+Bounces: one pass over the cluster a bounce. The client makes the bounce's radiosity atlas from
+the previous bounce's maps (indirect.gather, as locally) and broadcasts it; each gather's points
+are split into spans run as :func:`gather_span` tasks by the same batch code
+(indirect.gather.gather_points_into), whose points' records do not depend on their batch, and
+joined in point order.
 
 dask is imported only here, and this module only when a client, ``--workers`` or ``--scheduler``
 is used.
@@ -40,8 +45,11 @@ import numpy as np
 from .bake import Lightmap, TileRun, bake_band, finish_lightmap, tile_limit
 from .device import make_backend, pack_lights
 from .errors import BakeError, IesBakeError
+from .indirect.gather import bounce_backend, gather_points_into, triangle_tables
+from .indirect.qmc import sobol_2d
 from .layout import band_jobs
 from .raster.spans import Rasterizer
+from .settings import check_rays
 from .timing import Stages
 from .visibility import EmbreeVisibility, triangle_magnitudes
 
@@ -64,7 +72,7 @@ class _WorkerScene:
         self.scene, self.settings = scene, settings
         self.lock = threading.Lock()       # a worker with several threads runs one task at a time
         self.vis = (EmbreeVisibility(scene, threads=settings.threads)
-                    if settings.shadows or settings.inside_rays > 0 else None)
+                    if settings.shadows or settings.inside_rays > 0 or settings.bounces > 0 else None)
         grids: dict[int, object] = {}
 
         def grid_for(light):
@@ -78,7 +86,10 @@ class _WorkerScene:
             from .device.runner import Runner
 
             runner = Runner(settings.device)
+        self.runner = runner
         self.backend = make_backend(pack, settings.device, runner=runner)
+        self.bounce = None              # the gathers' backend, on the first bounce task
+        self.atlas_key = None           # the radiosity atlas it holds
         self.run = TileRun(settings, self.backend, self.vis, float(settings.shadow_bias or 0.0), pack.count,
                            tile_limit(settings, pack.count), Stages(), None)
         self.magnitudes: dict[int, np.ndarray] = {}
@@ -97,8 +108,25 @@ class _WorkerScene:
             self.magnitudes[i] = triangle_magnitudes(inst.positions, inst.triangles)
         return Lightmap(i, inst, W, H, rows=(r0, r1), magnitudes=self.magnitudes[i])
 
+    def gather(self, atlas_key: str, info, atlas, pos, geo, keys, bounce: int, eps: float) -> np.ndarray:
+        """(n, 8) gather records of these points against the atlas (indirect.gather, same code)."""
+        if self.bounce is None:
+            lk = check_rays(self.settings.indirect_rays)
+            self.lk = lk
+            self.bounce = bounce_backend(self.runner, sobol_2d((1 << lk) // 2), lk)
+            self.tables = triangle_tables(self.scene, self.vis)
+        if self.atlas_key != atlas_key:
+            self.bounce.set_scene(*self.tables, info)
+            self.bounce.set_atlas(atlas)
+            self.atlas_key = atlas_key
+        out = np.empty((pos.shape[0], 8), np.float32)
+        gather_points_into(out, self.bounce, pos, geo, keys, bounce, eps, self.vis.closest_shifted, self.lk)
+        return out
+
     def close(self) -> None:
         self.helper.shutdown(wait=True)
+        if self.bounce is not None:
+            self.bounce.close()
         self.backend.close()
         if self.vis is not None:
             self.vis.close()
@@ -144,12 +172,26 @@ def bake_span(scene, settings, token: str, sizes: list, span: list) -> dict:
             bake_band(run, tex, lm)
             parts.append((i, r0, r1, lm.img, lm.cov, dict(lm.counts)))
         totals = {k: run.totals[k] - before[k] for k in run.totals}
-    try:
-        worker = distributed.get_worker().address
-    except ValueError:           # run outside a worker (the client's own thread)
-        worker = "local"
-    return {"parts": parts, "totals": totals, "worker": worker, "seconds": time.perf_counter() - t0,
+    return {"parts": parts, "totals": totals, "worker": _address(), "seconds": time.perf_counter() - t0,
             "device": dict(ws.backend.description), "bytes": int(sum(p[3].nbytes + p[4].nbytes for p in parts))}
+
+
+def gather_span(scene, settings, token: str, atlas_key: str, info, atlas, pos, geo, keys, bounce: int,
+                eps: float) -> dict:
+    """The task of a bounce: gather records (n, 8) float32 of points [pos, geo, keys] against the
+    bounce's radiosity atlas (scattered once a bounce, ``atlas_key`` its key)."""
+    t0 = time.perf_counter()
+    ws = _worker_scene(token, scene, settings)
+    with ws.lock:
+        out = ws.gather(atlas_key, info, atlas, pos, geo, keys, bounce, eps)
+    return {"out": out, "worker": _address(), "seconds": time.perf_counter() - t0, "bytes": int(out.nbytes)}
+
+
+def _address() -> str:
+    try:
+        return distributed.get_worker().address
+    except ValueError:           # run outside a worker (the client's own thread)
+        return "local"
 
 
 # ------------------------------------------------------------------------------------------------
@@ -202,6 +244,7 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
             remaining[i] += 1
     maps: dict[int, Lightmap] = {}
     results: list = []
+    done = False
     workers: dict[str, dict] = {}
     device, result_bytes = None, 0
     try:
@@ -237,14 +280,64 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
                                                        magnitudes=np.empty(0, np.float32))
                     results.append(finish_lightmap(run, lm))
                 del index[fut.key]
+        done = True
     finally:
         if index:                        # an error: the tasks still queued are of no use
             client.cancel([f for f in futures if f.key in index])
-        client.cancel([scene_f])
+        if not (done and settings.bounces > 0):
+            client.cancel([scene_f])
     report = {"workers": dict(sorted(workers.items())), "tasks": len(tasks),
               "bytes_per_task": result_bytes / max(len(tasks), 1), "task_arg_bytes": arg_bytes, "scene_bytes": scene_bytes,
-              "bounces_on": "client", "backend": _Device(device or {"backend": settings.device})}
+              "backend": _Device(device or {"backend": settings.device})}
+    if settings.bounces > 0:             # the bounces reuse the scene on the workers, then drop it
+        report["remote"] = RemoteGather(client, scene_f, settings, report)
     return results, report
+
+
+class RemoteGather:
+    """indirect.gather_indirect's ``remote``: each bounce's atlas broadcast once, each gather's
+    points split into spans run as :func:`gather_span` tasks and joined in point order."""
+
+    #: Points a gather task holds at least (smaller gathers are one task).
+    MIN_POINTS = 4096
+
+    def __init__(self, client, scene_f, settings, report: dict):
+        self.client, self.scene_f, self.settings, self.report = client, scene_f, settings, report
+        self.atlas_f = None
+        self.info = None
+        report["bounce_tasks"] = 0
+
+    def set_atlas(self, info, atlas) -> None:
+        old = self.atlas_f
+        self.atlas_f = self.client.scatter(atlas, broadcast=True, hash=False)
+        self.info = info
+        if old is not None:
+            self.client.cancel([old])
+
+    def gather(self, pos, geo, keys, bounce: int, eps: float) -> np.ndarray:
+        n = pos.shape[0]
+        workers = max(1, len(self.client.scheduler_info().get("workers", {})))
+        parts = max(1, min(-(-n // self.MIN_POINTS), TASKS_PER_WORKER * workers))
+        cuts = [n * j // parts for j in range(parts + 1)]
+        key = self.atlas_f.key
+        futures = [self.client.submit(gather_span, self.scene_f, self.settings, self.scene_f.key, key, self.info,
+                                      self.atlas_f, pos[a:b], geo[a:b], keys[a:b], bounce, float(eps), pure=False)
+                   for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+        try:
+            outs = [_result(f) for f in futures]          # in point order, whatever finished first
+        finally:
+            self.client.cancel(futures)
+        workers_rep = self.report["workers"]
+        for r in outs:
+            w = workers_rep.setdefault(r["worker"], {"tasks": 0, "seconds": 0.0, "bytes": 0})
+            w["tasks"] += 1
+            w["seconds"] += r["seconds"]
+            w["bytes"] += r["bytes"]
+        self.report["bounce_tasks"] += len(outs)
+        return np.concatenate([r["out"] for r in outs]) if outs else np.empty((0, 8), np.float32)
+
+    def close(self) -> None:
+        self.client.cancel([f for f in (self.scene_f, self.atlas_f) if f is not None])
 
 
 def _result(fut) -> dict:

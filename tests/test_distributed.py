@@ -80,9 +80,12 @@ def test_local_cluster_cli_is_bit_identical(demo):
     for key in ("pairs", "pairs_culled", "rays", "inside_rays", "samples", "invalid_samples", "tiles"):
         assert rep[key] == local[key], key
     assert [r["lux_mean"] for r in rep["instances"]] == [r["lux_mean"] for r in local["instances"]]
-    # bounces: the direct pass on the cluster, the gathers over its merged maps
-    _bake(demo["scene"], root / "w2_bounce", "--workers", 2, *BOUNCE)
+    # bounces: one pass over the cluster a bounce, gathering over the merged maps
+    rep = _bake(demo["scene"], root / "w2_bounce", "--workers", 2, *BOUNCE)
     _assert_same_exrs(demo["local_bounce"], root / "w2_bounce")
+    assert rep["distributed"]["bounce_tasks"] > 1
+    local = json.loads((demo["local_bounce"] / "report.json").read_text())
+    assert rep["gather_rays"] == local["gather_rays"] and rep["gather_points"] == local["gather_points"]
 
 
 def _free_port() -> int:

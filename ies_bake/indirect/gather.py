@@ -70,7 +70,7 @@ class IndirectReport:
         return {"bounces": self.bounces, "gather_rays": self.rays, "gather_points": self.gather_points}
 
 
-def _triangle_tables(scene, vis):
+def triangle_tables(scene, vis):
     """(F, 16) float32 triangle records in the tracer's frame, (F,) int32 instance (map) index."""
     tri = np.zeros((vis.n_triangles, 16), np.float32)
     owner = np.zeros(vis.n_triangles, np.int32)
@@ -94,7 +94,7 @@ def _triangle_tables(scene, vis):
     return tri, owner
 
 
-def _backend(runner, sobol, lk):
+def bounce_backend(runner, sobol, lk):
     if runner is None:
         from ..device.bounce_twin import BounceTwin
 
@@ -102,6 +102,17 @@ def _backend(runner, sobol, lk):
     from ..device.bounce import OpenCLBounce
 
     return OpenCLBounce(runner, sobol, lk)
+
+
+def gather_points_into(out, backend, pos, geo, keys, bounce: int, eps: float, trace, lk: int) -> None:
+    """``out`` (n, 8) float32 <- the bounce backend's gather of points (pos, geo, keys), in batches
+    of at most RAY_BATCH rays cut between points (a point's result does not depend on its batch);
+    ``trace(org, dirs)`` is the closest-hit query."""
+    shift = np.zeros(3)                                # rays are in the scene frame already
+    step = max(1, RAY_BATCH >> lk)
+    for a in range(0, pos.shape[0], step):
+        b = min(pos.shape[0], a + step)
+        out[a:b] = backend.gather(pos[a:b], geo[a:b], keys[a:b], bounce, eps, shift, trace)
 
 
 def gather_offset(vis, shadow_bias: float | None) -> float:
@@ -117,7 +128,8 @@ def gather_offset(vis, shadow_bias: float | None) -> float:
     return 2.0 * np.sqrt(3.0) * (POSITION_ERROR + TRACER_ERROR) * max(m, 1e-3)
 
 
-def gather_indirect(scene, results, settings, vis, runner, eps: float | None, stages, *, surface_maps=None) -> dict:
+def gather_indirect(scene, results, settings, vis, runner, eps: float | None, stages, *, surface_maps=None,
+                    remote=None) -> dict:
     """Add ``settings.bounces`` bounces to the direct ``results`` (list of InstanceResult, in
     scene order) in place: ``irradiance`` becomes the total, ``layers`` gets ``direct`` and
     ``indirect`` (lux), ``stats`` the total's lux figures plus ``indirect_share`` (indirect over
@@ -126,7 +138,10 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
 
     vis : the bake's EmbreeVisibility, or None (one is built); runner : an OpenCL Runner, or None
     for the numpy twin; eps : ray-origin offset along the geometric normal, metres, or None for
-    :func:`gather_offset`."""
+    :func:`gather_offset`. remote : None, or an object whose ``set_atlas(info, atlas)`` takes each
+    bounce's radiosity atlas and ``gather(pos, geo, keys, bounce, eps)`` returns the (n, 8) records
+    of :meth:`gather` for those points, computed elsewhere by the same code (ies_bake.distributed:
+    one pass over the cluster a bounce)."""
     surface_maps = surface_maps or materials.surface_maps
     lk = check_rays(settings.indirect_rays)
     K = 1 << lk
@@ -138,7 +153,7 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
     if eps is None:
         eps = gather_offset(vis, settings.shadow_bias)
     rep = IndirectReport()
-    backend = _backend(runner, sobol_2d(K // 2), lk)
+    backend = bounce_backend(runner, sobol_2d(K // 2), lk)
     try:
         with stages("indirect_setup"):
             insts = []
@@ -149,20 +164,18 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
                 texels = texels[np.isin(texels, fine.idx, assume_unique=True)]
                 insts.append(_Inst(fine, pts, texels, indirect=np.zeros((texels.shape[0], 3)),
                                    var=np.zeros(texels.shape[0])))
-            tri, owner = _triangle_tables(scene, vis)
+            tri, owner = triangle_tables(scene, vis)
             backend.set_scene(tri, owner, np.zeros((max(len(results), 1), 4), np.int32))
-        shift = np.zeros(3)                                # rays are in the scene frame already
-
         def trace(org, dirs):
             with stages("gather_trace"):
                 return vis.closest_shifted(org, dirs)
 
         def run(pos, geo, keys, bounce):
+            if remote is not None:
+                rep.rays += pos.shape[0] * K
+                return remote.gather(pos, geo, keys, bounce, eps)
             out = np.empty((pos.shape[0], 8), np.float32)
-            step = max(1, RAY_BATCH >> lk)
-            for a in range(0, pos.shape[0], step):
-                b = min(pos.shape[0], a + step)
-                out[a:b] = backend.gather(pos[a:b], geo[a:b], keys[a:b], bounce, eps, shift, trace)
+            gather_points_into(out, backend, pos, geo, keys, bounce, eps, trace, lk)
             rep.rays += pos.shape[0] * K
             return out
 
@@ -180,8 +193,11 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
                     maps.append(dilate(B.reshape(r.height, r.width, 3), r.coverage, max(2, settings.padding)))
                 atlas, info = build_atlas(maps)
                 del maps
-                backend.set_scene(tri, owner, info)
-                backend.set_atlas(atlas)
+                if remote is not None:
+                    remote.set_atlas(info, atlas)
+                else:
+                    backend.set_scene(tri, owner, info)
+                    backend.set_atlas(atlas)
                 del atlas
             with stages("gather"):
                 coarse = [run(it.pts.pos, it.pts.geo, point_keys(2 * i, it.pts.pix), k) for i, it in enumerate(insts)]
