@@ -1,0 +1,424 @@
+"""The direct pass on a Dask cluster (optional extra ``ies_bake[distributed]``), bit-identical to
+the local bake.
+
+    client: scene --scatter(broadcast)--> every worker, once
+            (instance, r0, r1) bands (layout.band_jobs) grouped into tasks of about equal samples
+    worker: per scene (keyed by the scattered scene's key): EmbreeVisibility, OpenCL runner and
+            backend, profile grids, triangle magnitudes, built once and reused by every task;
+            per task: each band rasterised and baked by bake.bake_band (the local code path) into
+            a Lightmap holding only the band's rows
+    client: parts merged by (instance, rows) into each instance's lightmap, then finished (dilate,
+            stats) in scene order exactly as locally
+
+Why bit-identical: a texel's value depends only on its own samples (bake.py), every band is baked
+by the same code on the same kind of device, and the client copies each part into its own rows:
+neither the partition into tasks, the number of workers nor the order tasks finish in changes a
+bit. A task lost with its worker is run again elsewhere by the scheduler (its result is the same).
+
+Bounces: one pass over the cluster a bounce. The client makes the bounce's radiosity atlas from
+the previous bounce's maps (indirect.gather, as locally) and broadcasts it; each gather's points
+are split into spans run as :func:`gather_span` tasks by the same batch code
+(indirect.gather.gather_points_into), whose points' records do not depend on their batch, and
+joined in point order.
+
+dask is imported only here, and this module only when a client, ``--workers`` or ``--scheduler``
+is used.
+"""
+from __future__ import annotations
+
+from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
+import importlib.metadata
+import logging
+import math
+import os
+from pathlib import Path
+import pickle
+import threading
+import time
+
+import dask
+import distributed
+import numpy as np
+
+from .bake import Lightmap, TileRun, bake_band, finish_lightmap, tile_limit
+from .device import make_backend, pack_lights
+from .errors import BakeError, IesBakeError
+from .indirect.gather import bounce_backend, gather_points_into, triangle_tables
+from .indirect.qmc import sobol_2d
+from .layout import band_jobs
+from .raster.spans import Rasterizer
+from .settings import check_rays
+from .timing import Stages
+from .visibility import EmbreeVisibility, triangle_magnitudes
+
+#: Tasks per worker the bands are grouped into: enough to balance the load and show progress,
+#: few enough that the per-task overhead (a scheduler round trip, ~ms) stays invisible.
+TASKS_PER_WORKER = 4
+#: Scenes a worker keeps built (BVH, device, grids) at once; older ones are closed.
+SCENES_KEPT = 2
+#: Thread caps dask puts in a worker process's environment (distributed.nanny.pre-spawn-environ).
+THREAD_CAPS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+# ------------------------------------------------------------------------------------------------
+# worker side
+
+
+class _WorkerScene:
+    """What every task of one scene shares on one worker, built on its first task."""
+
+    def __init__(self, scene, settings):
+        self.scene, self.settings = scene, settings
+        self.lock = threading.Lock()       # a worker with several threads runs one task at a time
+        self.vis = (EmbreeVisibility(scene, threads=settings.threads)
+                    if settings.shadows or settings.inside_rays > 0 or settings.bounces > 0 else None)
+        grids: dict[int, object] = {}
+
+        def grid_for(light):
+            if id(light.profile) not in grids:
+                grids[id(light.profile)] = light.profile.to_grid(settings.profile_resolution)
+            return grids[id(light.profile)]
+
+        pack = pack_lights(scene.lights, grid_for)
+        runner = None
+        if settings.device != "numpy":
+            from .device.runner import Runner
+
+            runner = Runner(settings.device)
+        self.runner = runner
+        self.backend = make_backend(pack, settings.device, runner=runner)
+        self.bounce = None              # the gathers' backend, on the first bounce task
+        self.atlas_key = None           # the radiosity atlas it holds
+        self.run = TileRun(settings, self.backend, self.vis, float(settings.shadow_bias or 0.0), pack.count,
+                           tile_limit(settings, pack.count), Stages(), None)
+        self.magnitudes: dict[int, np.ndarray] = {}
+        self.raster: tuple | None = None    # (instance index, Rasterizer) of the last instance
+        # rasterises a task's next band while its current one is lit and traced (as layout.bands)
+        self.helper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ies_bake-worker-raster")
+
+    def rasterizer(self, i: int, W: int, H: int) -> Rasterizer:
+        if self.raster is None or self.raster[0] != i:
+            self.raster = (i, Rasterizer(self.scene.instances[i], W, H, self.settings.samples))
+        return self.raster[1]
+
+    def lightmap(self, i: int, W: int, H: int, r0: int, r1: int) -> Lightmap:
+        inst = self.scene.instances[i]
+        if i not in self.magnitudes:
+            self.magnitudes[i] = triangle_magnitudes(inst.positions, inst.triangles)
+        return Lightmap(i, inst, W, H, rows=(r0, r1), magnitudes=self.magnitudes[i])
+
+    def gather(self, atlas_key: str, info, atlas, pos, geo, keys, bounce: int, eps: float) -> np.ndarray:
+        """(n, 8) gather records of these points against the atlas (indirect.gather, same code)."""
+        if self.bounce is None:
+            lk = check_rays(self.settings.indirect_rays)
+            self.lk = lk
+            self.bounce = bounce_backend(self.runner, sobol_2d((1 << lk) // 2), lk)
+            self.tables = triangle_tables(self.scene, self.vis)
+        if self.atlas_key != atlas_key:
+            self.bounce.set_scene(*self.tables, info)
+            self.bounce.set_atlas(atlas)
+            self.atlas_key = atlas_key
+        out = np.empty((pos.shape[0], 8), np.float32)
+        gather_points_into(out, self.bounce, pos, geo, keys, bounce, eps, self.vis.closest_shifted, self.lk)
+        return out
+
+    def close(self) -> None:
+        self.helper.shutdown(wait=True)
+        if self.bounce is not None:
+            self.bounce.close()
+        self.backend.close()
+        if self.vis is not None:
+            self.vis.close()
+
+
+_SCENES: OrderedDict = OrderedDict()
+_SCENES_LOCK = threading.Lock()
+
+
+def _worker_scene(token: str, scene, settings) -> _WorkerScene:
+    with _SCENES_LOCK:
+        ws = _SCENES.get(token)
+        if ws is None:
+            ws = _SCENES[token] = _WorkerScene(scene, settings)
+            while len(_SCENES) > SCENES_KEPT:
+                _SCENES.popitem(last=False)[1].close()
+        _SCENES.move_to_end(token)
+        return ws
+
+
+def bake_span(scene, settings, token: str, sizes: list, span: list) -> dict:
+    """The task: bands ``span`` [(instance, r0, r1)] of the scene baked on this worker.
+
+    Returns {"parts": [(i, r0, r1, img (rows*W, 3) float32 lux, cov (rows*W,) float32,
+    counts)], "totals": this task's counters, "worker": address, "seconds": wall seconds,
+    "device": the backend's description, "bytes": result array bytes}."""
+    t0 = time.perf_counter()
+    ws = _worker_scene(token, scene, settings)
+    with ws.lock:
+        run = ws.run
+        before = dict(run.totals)
+        parts = []
+
+        def rasterise(j):        # never on two threads at once: band j + 1 starts after band j
+            i, r0, r1 = span[j]
+            return ws.rasterizer(i, *sizes[i]).rows(r0, r1)
+
+        ahead = None
+        for j, (i, r0, r1) in enumerate(span):
+            tex = rasterise(j) if ahead is None else ahead.result()
+            ahead = ws.helper.submit(rasterise, j + 1) if j + 1 < len(span) else None
+            lm = ws.lightmap(i, *sizes[i], r0, r1)
+            bake_band(run, tex, lm)
+            parts.append((i, r0, r1, lm.img, lm.cov, dict(lm.counts)))
+        totals = {k: run.totals[k] - before[k] for k in run.totals}
+    return {"parts": parts, "totals": totals, "worker": _address(), "seconds": time.perf_counter() - t0,
+            "device": dict(ws.backend.description), "bytes": int(sum(p[3].nbytes + p[4].nbytes for p in parts))}
+
+
+def gather_span(scene, settings, token: str, atlas_key: str, info, atlas, pos, geo, keys, bounce: int,
+                eps: float) -> dict:
+    """The task of a bounce: gather records (n, 8) float32 of points [pos, geo, keys] against the
+    bounce's radiosity atlas (scattered once a bounce, ``atlas_key`` its key)."""
+    t0 = time.perf_counter()
+    ws = _worker_scene(token, scene, settings)
+    with ws.lock:
+        out = ws.gather(atlas_key, info, atlas, pos, geo, keys, bounce, eps)
+    return {"out": out, "worker": _address(), "seconds": time.perf_counter() - t0, "bytes": int(out.nbytes)}
+
+
+def _address() -> str:
+    try:
+        return distributed.get_worker().address
+    except ValueError:           # run outside a worker (the client's own thread)
+        return "local"
+
+
+# ------------------------------------------------------------------------------------------------
+# client side
+
+
+def plan_tasks(client, sizes: list, settings) -> list:
+    """The bake's tasks: lists of consecutive (instance, r0, r1) bands, about
+    total samples / (TASKS_PER_WORKER x workers) samples each (a band is never split)."""
+    jobs = band_jobs(sizes, settings)
+    workers = max(1, len(client.scheduler_info().get("workers", {})))
+    S2 = settings.samples ** 2
+    cost = [(r1 - r0) * sizes[i][0] * S2 for i, r0, r1 in jobs]
+    target = max(1, math.ceil(sum(cost) / (TASKS_PER_WORKER * workers)))
+    tasks, cur, n = [], [], 0
+    for job, c in zip(jobs, cost):
+        cur.append(job)
+        n += c
+        if n >= target:
+            tasks.append(cur)
+            cur, n = [], 0
+    if cur:
+        tasks.append(cur)
+    return tasks
+
+
+class _Device:
+    """The workers' backend description, standing in for the backend in the report."""
+
+    def __init__(self, description: dict):
+        self.description = description
+
+
+def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[list, dict]:
+    """Run ``tasks`` on the cluster and merge them: (every instance's InstanceResult in scene order,
+    the report's ``distributed`` section plus ``"backend"``). ``run`` is the client's TileRun
+    (settings, counters, bar, on_lightmap); its backend and vis are not used."""
+    settings, stages = run.settings, run.stages
+    with stages("scatter"):
+        scene_bytes = len(pickle.dumps(scene, protocol=pickle.HIGHEST_PROTOCOL))
+        scene_f = client.scatter(scene, broadcast=True, hash=False)
+    token = scene_f.key
+    arg_bytes = len(pickle.dumps((settings, token, sizes, tasks[0] if tasks else []), protocol=pickle.HIGHEST_PROTOCOL))
+    futures = [client.submit(bake_span, scene_f, settings, token, sizes, span, pure=False,
+                             key=f"ies-bake-span-{n}-{token}") for n, span in enumerate(tasks)]
+    index = {f.key: n for n, f in enumerate(futures)}
+    remaining = [0] * len(sizes)         # parts still missing per instance
+    for span in tasks:
+        for i, _, _ in span:
+            remaining[i] += 1
+    maps: dict[int, Lightmap] = {}
+    results: list = []
+    done = False
+    workers: dict[str, dict] = {}
+    device, result_bytes = None, 0
+    try:
+        with stages("cluster"):
+            for fut in distributed.as_completed(futures):
+                res = _result(fut)
+                fut.release()            # its arrays live on in the lightmaps only
+                for i, r0, r1, img, cov, counts in res["parts"]:
+                    lm = maps.get(i)
+                    if lm is None:
+                        W, H = sizes[i]
+                        lm = maps[i] = Lightmap(i, scene.instances[i], W, H, magnitudes=np.empty(0, np.float32))
+                    W = lm.W
+                    lm.img[r0 * W:r1 * W] = img
+                    lm.cov[r0 * W:r1 * W] = cov
+                    for k, v in counts.items():
+                        lm.counts[k] += v
+                    remaining[i] -= 1
+                for k, v in res["totals"].items():
+                    run.totals[k] += v
+                w = workers.setdefault(res["worker"], {"tasks": 0, "seconds": 0.0, "bytes": 0})
+                w["tasks"] += 1
+                w["seconds"] += res["seconds"]
+                w["bytes"] += res["bytes"]
+                result_bytes += res["bytes"]
+                device = device or res["device"]
+                if run.bar is not None:
+                    run.bar.update(1)
+                # finish in scene order, as soon as every part of the next instance is in
+                while len(results) < len(sizes) and remaining[len(results)] == 0:
+                    i = len(results)
+                    lm = maps.pop(i, None) or Lightmap(i, scene.instances[i], *sizes[i],
+                                                       magnitudes=np.empty(0, np.float32))
+                    results.append(finish_lightmap(run, lm))
+                del index[fut.key]
+        done = True
+    finally:
+        if index:                        # an error: the tasks still queued are of no use
+            client.cancel([f for f in futures if f.key in index])
+        if not (done and settings.bounces > 0):
+            client.cancel([scene_f])
+    report = {"workers": dict(sorted(workers.items())), "tasks": len(tasks),
+              "bytes_per_task": result_bytes / max(len(tasks), 1), "task_arg_bytes": arg_bytes, "scene_bytes": scene_bytes,
+              "backend": _Device(device or {"backend": settings.device})}
+    if settings.bounces > 0:             # the bounces reuse the scene on the workers, then drop it
+        report["remote"] = RemoteGather(client, scene_f, settings, report)
+    return results, report
+
+
+class RemoteGather:
+    """indirect.gather_indirect's ``remote``: each bounce's atlas broadcast once, each gather's
+    points split into spans run as :func:`gather_span` tasks and joined in point order."""
+
+    #: Points a gather task holds at least (smaller gathers are one task).
+    MIN_POINTS = 4096
+
+    def __init__(self, client, scene_f, settings, report: dict):
+        self.client, self.scene_f, self.settings, self.report = client, scene_f, settings, report
+        self.atlas_f = None
+        self.info = None
+        report["bounce_tasks"] = 0
+
+    def set_atlas(self, info, atlas) -> None:
+        old = self.atlas_f
+        self.atlas_f = self.client.scatter(atlas, broadcast=True, hash=False)
+        self.info = info
+        if old is not None:
+            self.client.cancel([old])
+
+    def gather(self, pos, geo, keys, bounce: int, eps: float) -> np.ndarray:
+        n = pos.shape[0]
+        workers = max(1, len(self.client.scheduler_info().get("workers", {})))
+        parts = max(1, min(-(-n // self.MIN_POINTS), TASKS_PER_WORKER * workers))
+        cuts = [n * j // parts for j in range(parts + 1)]
+        key = self.atlas_f.key
+        futures = [self.client.submit(gather_span, self.scene_f, self.settings, self.scene_f.key, key, self.info,
+                                      self.atlas_f, pos[a:b], geo[a:b], keys[a:b], bounce, float(eps), pure=False)
+                   for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+        try:
+            outs = [_result(f) for f in futures]          # in point order, whatever finished first
+        finally:
+            self.client.cancel(futures)
+        workers_rep = self.report["workers"]
+        for r in outs:
+            w = workers_rep.setdefault(r["worker"], {"tasks": 0, "seconds": 0.0, "bytes": 0})
+            w["tasks"] += 1
+            w["seconds"] += r["seconds"]
+            w["bytes"] += r["bytes"]
+        self.report["bounce_tasks"] += len(outs)
+        return np.concatenate([r["out"] for r in outs]) if outs else np.empty((0, 8), np.float32)
+
+    def close(self) -> None:
+        self.client.cancel([f for f in (self.scene_f, self.atlas_f) if f is not None])
+
+
+def _result(fut) -> dict:
+    """``fut``'s result; a task's IesBakeError comes back as it is (the local bake's error)."""
+    try:
+        return fut.result()
+    except IesBakeError:
+        raise
+    except distributed.KilledWorker as exc:
+        raise BakeError(None, "--scheduler", f"a bake task was lost with {exc.args[1] if len(exc.args) > 1 else 'its workers'} "
+                        "several times; the workers are crashing (out of memory?)") from exc
+    except ModuleNotFoundError as exc:
+        raise BakeError(None, "--scheduler", f"a Dask worker cannot import {exc.name!r}: install ies_bake[distributed] "
+                        "on every worker") from exc
+
+
+# ------------------------------------------------------------------------------------------------
+# connecting
+
+
+@contextmanager
+def cluster_client(workers: int | None = None, scheduler: str | None = None, connect_timeout: float = 30.0):
+    """A ``distributed.Client`` for the bake, closed afterwards.
+
+    workers : start a LocalCluster of that many worker processes (one thread each: a task keeps
+              every core busy through Embree and OpenCL), shut down afterwards; or
+    scheduler : ``tcp://HOST:PORT`` of a running ``dask scheduler``, or the path of its
+              ``--scheduler-file``.
+    connect_timeout : seconds to reach the scheduler and to see its first worker; past them a
+              BakeError (the CLI: one line, exit 2), never a hang."""
+    cluster = client = None
+    logging.getLogger("distributed").setLevel(logging.ERROR)   # the CLI's stderr is for the bar and errors
+    try:
+        if workers is not None:
+            # dask caps OpenMP/BLAS at one thread in worker processes, which halves Embree's speed
+            # here (measured): a task is meant to keep every core busy, so the workers keep the
+            # environment the user gave
+            environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
+                       if k not in THREAD_CAPS}
+            with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+                cluster = distributed.LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
+                                                   dashboard_address=None, silence_logs=logging.CRITICAL)
+            client = distributed.Client(cluster, timeout=connect_timeout)
+            where = f"the local cluster of {workers} workers"
+        else:
+            where = f"the Dask scheduler {scheduler}"
+            kw = {"address": scheduler}
+            if "://" not in scheduler:
+                path = Path(scheduler)
+                if not path.is_file():
+                    raise BakeError(scheduler, "--scheduler", "no such scheduler file (expected tcp://HOST:PORT "
+                                    "or the --scheduler-file of `dask scheduler`)")
+                kw = {"scheduler_file": os.fspath(path)}
+            try:
+                client = distributed.Client(**kw, timeout=connect_timeout)
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise BakeError(None, "--scheduler", f"cannot reach {where} within {connect_timeout:g} s "
+                                f"({type(exc).__name__}: {exc})") from None
+        try:
+            client.wait_for_workers(1, timeout=connect_timeout)
+        except (TimeoutError, OSError) as exc:
+            raise BakeError(None, "--scheduler", f"{where} has no workers after {connect_timeout:g} s") from exc
+        check_workers(client)
+        yield client
+    finally:
+        if client is not None:
+            client.close(timeout=connect_timeout)
+        if cluster is not None:
+            cluster.close(timeout=connect_timeout)
+
+
+def check_workers(client) -> None:
+    """BakeError naming the workers that lack ies_bake (or carry another version of it)."""
+    from . import __version__
+
+    found = client.run(importlib.metadata.version, "ies_bake", on_error="return")
+    missing = sorted(a for a, v in found.items() if isinstance(v, BaseException))
+    if missing:
+        raise BakeError(None, "--scheduler", f"{len(missing)} Dask worker(s) do not have ies_bake installed "
+                        f"({', '.join(missing[:3])}): pip install \"ies_bake[distributed]\" on every worker")
+    other = sorted(f"{a} ({v})" for a, v in found.items() if v != __version__)
+    if other:
+        raise BakeError(None, "--scheduler", f"Dask worker(s) run another ies_bake version than {__version__}: "
+                        f"{', '.join(other[:3])}")
