@@ -227,3 +227,16 @@ def test_workers_without_the_package_are_named():
         check_workers(FakeClient({"tcp://a:1": __version__, "tcp://b:2": PackageNotFoundError("ies_bake")}))
     with pytest.raises(BakeError, match="another ies_bake version"):
         check_workers(FakeClient({"tcp://a:1": "0.0.1"}))
+
+
+def test_calculation_grids_on_a_cluster_equal_the_local_grids(demo):
+    # the direct maps come from the workers, the grid points are lit on the client with its own
+    # BVH and device: both must give the local bake's numbers exactly
+    root = demo["root"]
+    grid = ["--work-plane", "0.8", "--grid-spacing", "0.5"]
+    local = _bake(demo["scene"], root / "grid_local", *grid)
+    dist = _bake(demo["scene"], root / "grid_w2", "--workers", 2, *grid)
+    _assert_same_exrs(root / "grid_local", root / "grid_w2")
+    assert local["grids"] and [g["lux_avg"] for g in dist["grids"]] == [g["lux_avg"] for g in local["grids"]]
+    a = (root / "grid_local" / "grids" / "work_plane.csv").read_text()
+    assert a == (root / "grid_w2" / "grids" / "work_plane.csv").read_text() and a.count("\n") > 4
