@@ -56,3 +56,19 @@ def scene(instances, lights) -> Scene:
 DOWN_FRAME = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
 """world_from_light of a light aimed down (-Y): light X -> world +X, light Y -> world -Z,
 light Z -> world +Y. Columns are the light axes in world coordinates."""
+
+
+def zero_accessor_asset(path, *, n_acc: int, count: int, nodes: int = 1):
+    """A tiny glTF whose meshes read zero-filled POSITION accessors (no bufferView) of ``count``
+    elements each: a few hundred bytes that decode to ``n_acc x count x 12`` bytes."""
+    import json
+
+    doc = {"asset": {"version": "2.0"}, "accessors": [], "meshes": [], "nodes": [], "scenes": [{"nodes": []}]}
+    for i in range(n_acc):
+        doc["accessors"].append({"componentType": 5126, "count": count, "type": "VEC3"})
+        doc["meshes"].append({"primitives": [{"attributes": {"POSITION": i, "TEXCOORD_1": i}}]})
+    for k in range(nodes):
+        doc["nodes"].append({"mesh": k % n_acc})
+        doc["scenes"][0]["nodes"].append(k)
+    path.write_text(json.dumps(doc))
+    return path

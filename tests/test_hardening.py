@@ -32,7 +32,7 @@ from ies_bake.scene import uvgen
 from ies_bake.scene.gltf_builder import GltfBuilder
 from ies_bake.settings import BakeSettings
 
-from bake_helpers import instance, light, scene as make_scene, unit_uv_quad
+from bake_helpers import instance, light, scene as make_scene, unit_uv_quad, zero_accessor_asset
 
 QUAD_P = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float32)
 QUAD_T = np.array([[0, 1, 2], [0, 2, 3]])
@@ -424,22 +424,9 @@ def test_unwritable_pocl_cache_falls_back(base, tmp_path):
 # 9, 10: amplification
 
 
-def _zero_accessor_asset(path, *, n_acc: int, count: int, nodes: int = 1):
-    """A tiny glTF whose meshes read zero-filled POSITION accessors (no bufferView) of ``count``."""
-    doc = {"asset": {"version": "2.0"}, "accessors": [], "meshes": [], "nodes": [], "scenes": [{"nodes": []}]}
-    for i in range(n_acc):
-        doc["accessors"].append({"componentType": 5126, "count": count, "type": "VEC3"})
-        doc["meshes"].append({"primitives": [{"attributes": {"POSITION": i, "TEXCOORD_1": i}}]})
-    for k in range(nodes):
-        doc["nodes"].append({"mesh": k % n_acc})
-        doc["scenes"][0]["nodes"].append(k)
-    path.write_text(json.dumps(doc))
-    return path
-
-
 def test_total_decoded_bytes_are_capped_before_decoding(tmp_path):
     # 40 accessors of 60 MiB each, every one under the 64 MiB per-accessor cap: 2.4 GB in all
-    p = _zero_accessor_asset(tmp_path / "zeros.gltf", n_acc=40, count=5_000_000)
+    p = zero_accessor_asset(tmp_path / "zeros.gltf", n_acc=40, count=5_000_000)
     assert p.stat().st_size < 8000
     tracemalloc.start()
     try:
@@ -450,12 +437,12 @@ def test_total_decoded_bytes_are_capped_before_decoding(tmp_path):
     assert e.pointer.startswith("/accessors/") and "--max-decoded-mb" in e.reason
     assert peak < 1 << 20
     small = LoadLimits(max_decoded_bytes=1 << 20)
-    e = _load_error(_zero_accessor_asset(tmp_path / "one.gltf", n_acc=1, count=100_000), limits=small)
+    e = _load_error(zero_accessor_asset(tmp_path / "one.gltf", n_acc=1, count=100_000), limits=small)
     assert e.pointer == "/accessors/0"
 
 
 def test_instances_times_triangles_are_capped_before_instancing(tmp_path):
-    p = _zero_accessor_asset(tmp_path / "inst.gltf", n_acc=1, count=3_000_000, nodes=16)
+    p = zero_accessor_asset(tmp_path / "inst.gltf", n_acc=1, count=3_000_000, nodes=16)
     tracemalloc.start()
     try:
         e = _load_error(p, limits=LoadLimits(max_triangles=10_000_000))

@@ -12,6 +12,8 @@ import textwrap
 
 import pytest
 
+from bake_helpers import zero_accessor_asset
+
 resource = pytest.importorskip("resource")
 
 LIMIT = 1 << 30
@@ -29,17 +31,6 @@ CHILD = textwrap.dedent(r'''
     from ies_bake.settings import BakeSettings
 
     d = Path(sys.argv[1])
-
-    def zeros(name, n_acc, count, nodes):
-        doc = {"asset": {"version": "2.0"}, "accessors": [], "meshes": [], "nodes": [], "scenes": [{"nodes": []}]}
-        for i in range(n_acc):
-            doc["accessors"].append({"componentType": 5126, "count": count, "type": "VEC3"})
-            doc["meshes"].append({"primitives": [{"attributes": {"POSITION": i, "TEXCOORD_1": i}}]})
-        for k in range(nodes):
-            doc["nodes"].append({"mesh": k % n_acc})
-            doc["scenes"][0]["nodes"].append(k)
-        (d / name).write_text(json.dumps(doc))
-        return d / name
 
     def ies(name, nv, nh, values):
         head = f"IESNA:LM-63-2002\n[TEST] t\nTILT=NONE\n1 -1 1 {nv} {nh} 1 2 0 0 0\n1 1 0\n"
@@ -72,8 +63,8 @@ CHILD = textwrap.dedent(r'''
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
     cases = {
-        "decoded bytes": lambda: load_scene(zeros("zeros.gltf", 40, 5_000_000, 40)),
-        "instances x triangles": lambda: load_scene(zeros("inst.gltf", 1, 3_000_000, 64)),
+        "decoded bytes": lambda: load_scene(d / "zeros.gltf"),          # written by the test
+        "instances x triangles": lambda: load_scene(d / "inst.gltf"),
         "ies file bytes": lambda: read_ies(ies("big.ies", 5000, 5000, 25_000_000)),
         "ies table values": lambda: read_ies(ies("table.ies", 2000, 2000, 4_000_000)),
         "lightmap memory": lambda: bake(d / "quads.gltf", BakeSettings(resolution=16384, device="numpy")),
@@ -97,6 +88,8 @@ CHILD = textwrap.dedent(r'''
 
 
 def test_amplification_inputs_are_refused_under_a_1_gib_address_space(tmp_path):
+    zero_accessor_asset(tmp_path / "zeros.gltf", n_acc=40, count=5_000_000, nodes=40)
+    zero_accessor_asset(tmp_path / "inst.gltf", n_acc=1, count=3_000_000, nodes=64)
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "IES_BAKE_CACHE": str(tmp_path / "uv")}
     r = subprocess.run([sys.executable, "-c", CHILD, str(tmp_path)], capture_output=True, text=True, timeout=300,
                        env=env)
