@@ -66,7 +66,8 @@ class BakeSettings:
       threads : int or None
           Threads for Embree tracing; None uses every core.
       profile_resolution : int
-          Octahedral grid size R (R x R cells) each IES profile is resampled to for the kernels.
+          Octahedral grid size R (R x R cells, sampled at the (R+1)^2 nodes; R even, so nodes lie
+          on the light frame's x = 0 and y = 0 planes) each profile is resampled to for the kernels.
 
     Materials (diffuse albedo of the surfaces light bounces off; see ies_bake.scene.materials):
       default_albedo : float
@@ -181,8 +182,8 @@ class BakeSettings:
             bad("tile_size", f"must be in 256..16777216 samples, got {self.tile_size}")
         if self.threads is not None and not (1 <= self.threads <= 256):
             bad("threads", f"must be in 1..256, got {self.threads}")
-        if not (8 <= self.profile_resolution <= 2048):
-            bad("profile_resolution", f"must be in 8..2048, got {self.profile_resolution}")
+        if not (8 <= self.profile_resolution <= 2048) or self.profile_resolution % 2:
+            bad("profile_resolution", f"must be an even number in 8..2048, got {self.profile_resolution}")
         for name in ("default_albedo", "albedo"):
             v = getattr(self, name)
             if v is None and name == "albedo":

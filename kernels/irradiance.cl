@@ -6,7 +6,7 @@
  * work-items load consecutive floats: interleaved (k, 4) rows made the vectorised loop gather,
  * which cost a third of the contribution kernel's time. Per-light records are (L, 4) rows
  * (w unused); light_from_world is three 4-float rows per light. Profile grids are octahedral maps
- * of the light-frame sphere with a one-cell border (see ies.py: ProfileGrid), concatenated in one
+ * of the light-frame sphere sampled at (R+1)^2 nodes (see photometry/grid.py: ProfileGrid), concatenated in one
  * float buffer; every light carries (offset, R) into it. Candela in, lux out.
  *
  * Layouts: per-(light, sample) arrays are light-major, index = light * n_samples + sample, so that
@@ -93,7 +93,7 @@ float end_offset(float xx, float xy, float xz, float bias)
 
 /* Bilinear lookup of an octahedral profile grid for a light-frame direction (wx, wy, wz), any
  * non-zero length. No trigonometry: one L1 normalisation, a fold for the upper hemisphere, four
- * gathers. Written with scalar arithmetic and always inlined: PoCL's work-group vectoriser gives up
+ * gathers of the (R+1)^2 node values (nodes on u = 0 and v = 0: see ProfileGrid for why). Written with scalar arithmetic and always inlined: PoCL's work-group vectoriser gives up
  * on loops that call non-inlined functions or builtins returning vectors (dot, mix, clamp on
  * float3), which made this kernel 4x slower. */
 inline __attribute__((always_inline))
@@ -109,18 +109,17 @@ float grid_lookup(global const float *grid, int R, float wx, float wy, float wz)
     float u = sz > 0.0f ? fu : sx;
     float v = sz > 0.0f ? fv : sy;
     float hr = 0.5f * (float)R;
-    float hi = (float)R + 0.5f;
-    float fx = IB_FMIN(IB_FMAX(u * hr + (hr + 0.5f), 0.5f), hi);
-    float fy = IB_FMIN(IB_FMAX(v * hr + (hr + 0.5f), 0.5f), hi);
+    float fx = IB_FMIN(IB_FMAX((u + 1.0f) * hr, 0.0f), (float)R);
+    float fy = IB_FMIN(IB_FMAX((v + 1.0f) * hr, 0.0f), (float)R);
     int i0 = (int)fx;
     int j0 = (int)fy;
-    i0 = i0 > R ? R : i0;
-    j0 = j0 > R ? R : j0;
+    i0 = i0 > R - 1 ? R - 1 : i0;
+    j0 = j0 > R - 1 ? R - 1 : j0;
     float tx = fx - (float)i0;
     float ty = fy - (float)j0;
-    int o = j0 * (R + 2) + i0;
+    int o = j0 * (R + 1) + i0;
     float a0 = grid[o], a1 = grid[o + 1];
-    float b0 = grid[o + R + 2], b1 = grid[o + R + 3];
+    float b0 = grid[o + R + 1], b1 = grid[o + R + 2];
     float top = a0 + (a1 - a0) * tx;
     float bot = b0 + (b1 - b0) * tx;
     return top + (bot - top) * ty;

@@ -162,41 +162,54 @@ def _smooth_profile(ptype):
     return make_profile(v, h, c.reshape(vv.shape), photometric_type=ptype)
 
 
-def _cell_centres(r):
-    centres = -1.0 + (np.arange(r) + 0.5) * (2.0 / r)
-    uu, vv = np.meshgrid(centres, centres)
+def _nodes(r):
+    nodes = -1.0 + np.arange(r + 1) * (2.0 / r)
+    uu, vv = np.meshgrid(nodes, nodes)
     return np.stack([uu.ravel(), vv.ravel()], axis=1)
 
 
-@pytest.mark.parametrize("resolution", [4, 7, 256])
+@pytest.mark.parametrize("resolution", [4, 8, 256])
 @pytest.mark.parametrize("ptype", ["C", "B"])
-def test_grid_cell_centres_and_border(ptype, resolution):
-    p = _smooth_profile(ptype)  # asymmetric and lit in every direction, so every border cell counts
+def test_grid_nodes_hold_the_intensity(ptype, resolution):
+    p = _smooth_profile(ptype)  # asymmetric and lit in every direction, so every edge node counts
     g = p.to_grid(resolution)
     r = resolution
-    assert isinstance(g, ProfileGrid) and g.values.shape == (r + 2, r + 2) and g.values.dtype == np.float32
-    uv = _cell_centres(r)
-    dirs = direction_from_octahedral(uv)
+    assert isinstance(g, ProfileGrid) and g.values.shape == (r + 1, r + 1) and g.values.dtype == np.float32
+    dirs = direction_from_octahedral(_nodes(r))
     expected = p.intensity(dirs).astype(np.float32)
-    assert np.array_equal(g.values[1:-1, 1:-1].ravel(), expected)
-    # at cell centres the lookup returns the stored value: exact up to the float64 round trip
+    assert np.array_equal(g.values.ravel(), expected)
+    # at the nodes the lookup returns the stored value: exact up to the float64 round trip
     # direction -> uv (an ulp of tx times a neighbour), far below float32 resolution
     peak = float(expected.max())
     assert np.allclose(g.lookup(dirs), expected, rtol=2 ** -24, atol=1e-12 * peak)
-    # border cells: the value at the point reflected back across the square's edge
-    step = 2.0 / r
-    ii, jj = np.meshgrid(np.arange(-1, r + 1), np.arange(-1, r + 1))
-    u, v = -1.0 + (ii + 0.5) * step, -1.0 + (jj + 0.5) * step
-    border = (ii < 0) | (ii >= r) | (jj < 0) | (jj >= r)
-    u, v = u[border], v[border]
-    flip_u = np.abs(u) > 1
-    u = np.where(flip_u, np.sign(u) * 2 - u, u)
-    v = np.where(flip_u, -v, v)
-    flip_v = np.abs(v) > 1
-    v = np.where(flip_v, np.sign(v) * 2 - v, v)
-    u = np.where(flip_v, -u, u)
-    reflected = p.intensity(direction_from_octahedral(np.stack([u, v], axis=1))).astype(np.float32)
-    assert np.array_equal(g.values[border], reflected)
+    # the square's edges are shared by the two sides of the fold: (1, v) and (1, -v) are one
+    # direction, so the edge columns and rows are mirror images (no border cells needed)
+    assert np.array_equal(g.values[:, -1], g.values[::-1, -1]) and np.array_equal(g.values[0], g.values[0, ::-1])
+
+
+def test_odd_grid_resolution_is_refused():
+    # nodes on the u = 0 and v = 0 lines need an even R (see ProfileGrid)
+    with pytest.raises(ValueError, match="even"):
+        _smooth_profile("C").to_grid(7)
+
+
+@pytest.mark.parametrize("n", [1, 5, 20])
+def test_grid_is_accurate_on_the_axis_planes(n):
+    # a cos^n beam along the light frame's x = 0 / y = 0 planes (the L1 map's kink lines): within
+    # 0.3 % of the intensity wherever it is above a tenth of the peak at the default R = 256 (taps
+    # at cell centres, straddling the kink, read up to 2 % low there). What is left comes from
+    # the table's own 0.5-degree knots, which a grid cell cannot resolve: first order in 1/R.
+    v = np.linspace(0, 90, 181)
+    p = make_profile(v, [0.0], (np.cos(np.radians(v)) ** n * 1000.0)[None, :])
+    t = np.radians(np.linspace(1.0, 80.0, 400))
+    dirs = np.concatenate([np.stack([0 * t, np.sin(t), -np.cos(t)], 1), np.stack([np.sin(t), 0 * t, -np.cos(t)], 1)])
+    exact = p.intensity(dirs)
+    lit = exact > 100.0
+    errs = {}
+    for r in (256, 1024):
+        errs[r] = np.max(np.abs(p.to_grid(r).lookup(dirs)[lit] / exact[lit] - 1.0))
+    assert errs[256] < 3e-3, errs
+    assert errs[1024] < errs[256] / 3, errs
 
 
 @pytest.mark.parametrize("ptype", ["C", "B", "A"])

@@ -54,11 +54,11 @@ def direction_from_octahedral(uv) -> np.ndarray:
 
 @functools.lru_cache(maxsize=8)
 def grid_angles(r: int, photometric_type: str) -> tuple[np.ndarray, np.ndarray]:
-    """Photometric angles (vertical, horizontal), each (r*r,) float64 degrees, read-only, of the
-    octahedral cell centres of an r x r grid, row-major (row = v). The same for every profile of
-    a type, so a bake with many profiles computes them once (two thirds of to_grid's time)."""
-    centres = -1.0 + (np.arange(r) + 0.5) * (2.0 / r)
-    uu, vv = np.meshgrid(centres, centres)  # row index = v, column index = u
+    """Photometric angles (vertical, horizontal), each ((r+1)^2,) float64 degrees, read-only, of
+    the nodes u_i = -1 + 2 i / r (i = 0..r) of an octahedral grid of r x r cells, row-major (row =
+    v). The same for every profile of a type, so a bake with many profiles computes them once."""
+    nodes = -1.0 + np.arange(r + 1) * (2.0 / r)
+    uu, vv = np.meshgrid(nodes, nodes)  # row index = v, column index = u
     uv = np.stack([uu.ravel(), vv.ravel()], axis=1)
     vert, horiz = photometric_from_light(direction_from_octahedral(uv), photometric_type)
     vert.flags.writeable = False
@@ -70,10 +70,16 @@ def grid_angles(r: int, photometric_type: str) -> tuple[np.ndarray, np.ndarray]:
 class ProfileGrid:
     """A profile resampled once on the host: octahedral map of the light-frame sphere.
 
-    values : (R+2, R+2) float32, candela with scale applied; row index = v, column index = u;
-        values[j+1, i+1] is the intensity at the centre of cell (i, j), u_i = -1 + (i+0.5) 2/R;
-        a 1-cell border holds the reflected neighbours so a bilinear tap never leaves the array.
-    resolution : int, R.
+    values : (R+1, R+1) float32, candela with scale applied; row index = v, column index = u;
+        values[j, i] is the intensity at the node (u_i, v_j), u_i = -1 + 2 i / R.
+    resolution : int, R (cells per side).
+
+    Why nodes, not cell centres: the octahedral map is L1, so along the photometric planes
+    through the axis (u = 0, v = 0: the light frame's x = 0 and y = 0 planes) a profile is a
+    function of |u| or |v|, with a kink there. Cell centres put those lines between two taps, and
+    bilinear interpolation across the kink is wrong to first order (a cos^5 beam read 1.9 % low at
+    45 degrees with R = 256); with nodes on the lines (R even) every tap pair lies on one side and
+    the error is second order. The square's edges are nodes too, so no border cells are needed.
     """
 
     values: np.ndarray
@@ -81,28 +87,25 @@ class ProfileGrid:
 
     def __post_init__(self):
         r = self.resolution
-        if self.values.shape != (r + 2, r + 2) or self.values.dtype != np.float32:
-            raise ValueError(f"ProfileGrid values must be ({r + 2}, {r + 2}) float32, got "
+        if self.values.shape != (r + 1, r + 1) or self.values.dtype != np.float32:
+            raise ValueError(f"ProfileGrid values must be ({r + 1}, {r + 1}) float32, got "
                              f"{self.values.shape} {self.values.dtype}")
 
     def lookup(self, directions) -> np.ndarray:
         """Bilinear lookup -- the numpy twin of the kernel's.
 
         directions : (n, 3) float, light frame. Returns (n,) float64 candela.
-        fx = (u+1) R/2 + 0.5 (padded index space, within [0.5, R+0.5]); i0 = floor(fx); taps
-        values[j0:j0+2, i0:i0+2].
+        fx = (u+1) R/2 in [0, R]; i0 = min(floor(fx), R-1); taps values[j0:j0+2, i0:i0+2].
         """
         uv = octahedral_from_direction(directions)
         r = self.resolution
-        fx = (uv[:, 0] + 1.0) * (0.5 * r) + 0.5
-        fy = (uv[:, 1] + 1.0) * (0.5 * r) + 0.5
-        i0 = np.clip(np.floor(fx).astype(np.int64), 0, r)
-        j0 = np.clip(np.floor(fy).astype(np.int64), 0, r)
-        tx = np.clip(fx - i0, 0.0, 1.0)
-        ty = np.clip(fy - j0, 0.0, 1.0)
+        fx = np.clip((uv[:, 0] + 1.0) * (0.5 * r), 0.0, r)
+        fy = np.clip((uv[:, 1] + 1.0) * (0.5 * r), 0.0, r)
+        i0 = np.minimum(np.floor(fx).astype(np.int64), r - 1)
+        j0 = np.minimum(np.floor(fy).astype(np.int64), r - 1)
+        tx = fx - i0
+        ty = fy - j0
         val = self.values.astype(np.float64)
         top = val[j0, i0] + tx * (val[j0, i0 + 1] - val[j0, i0])
         bot = val[j0 + 1, i0] + tx * (val[j0 + 1, i0 + 1] - val[j0 + 1, i0])
         return top + ty * (bot - top)
-
-

@@ -156,27 +156,13 @@ class IESProfile:
         return unfolded_table(self).flux()
 
     def to_grid(self, resolution: int = 256) -> "ProfileGrid":
-        """Resample to the kernel-ready octahedral :class:`ProfileGrid` (R x R cells + border).
-
-        values[j+1, i+1] = intensity at the centre of cell (i, j); border cells repeat the cell
-        reflected back across the square's edge, so bilinear lookups never leave the array.
-        """
+        """Resample to the kernel-ready octahedral :class:`ProfileGrid`: the intensity at the
+        (R+1) x (R+1) nodes of an R x R cell grid (R even, so nodes lie on the axis planes)."""
         r = int(resolution)
-        if r != resolution or not 2 <= r <= 8192:
-            raise ValueError(f"grid resolution must be an integer in [2, 8192], got {resolution!r}")
+        if r != resolution or not 2 <= r <= 8192 or r % 2:
+            raise ValueError(f"grid resolution must be an even integer in [2, 8192], got {resolution!r}")
         vert, horiz = grid_angles(r, self.photometric_type)
-        inner = unfolded_table(self).evaluate(vert, horiz).reshape(r, r).astype(np.float32)
-        values = np.empty((r + 2, r + 2), dtype=np.float32)
-        values[1:-1, 1:-1] = inner
-        # (1+e, v) is the point (1-e, -v); (u, 1+e) is (-u, 1-e); corners apply both.
-        values[1:-1, 0] = inner[::-1, 0]
-        values[1:-1, -1] = inner[::-1, -1]
-        values[0, 1:-1] = inner[0, ::-1]
-        values[-1, 1:-1] = inner[-1, ::-1]
-        values[0, 0] = inner[-1, -1]
-        values[0, -1] = inner[-1, 0]
-        values[-1, 0] = inner[0, -1]
-        values[-1, -1] = inner[0, 0]
+        values = unfolded_table(self).evaluate(vert, horiz).reshape(r + 1, r + 1).astype(np.float32)
         return ProfileGrid(values=values, resolution=r)
 
     def validate(self) -> None:
