@@ -16,6 +16,7 @@ before it has parsed its arguments) loads neither numpy nor OpenCL, Embree or ma
     load_scene, Scene, GltfBuilder                 -- glTF/GLB + EXT_lights_ies (scene/)
     bake, BakeSettings, BakeResult, write_outputs  -- the bake and its outputs
     write_exr, read_exr                            -- OpenEXR lightmaps (outputs/exr.py)
+    relight                                        -- light groups recombined without baking again
     ProfileError (IESParseError, LDTParseError), GltfError, BakeError -- bad input, with file and place
 """
 from __future__ import annotations
@@ -45,6 +46,7 @@ _LAZY = {
     "write_exr": "outputs.exr",
     "read_exr": "outputs.exr",
     "write_outputs": "outputs.write",
+    "relight": "outputs.relight",
 }
 
 __all__ = sorted(

@@ -34,7 +34,7 @@ from .device.limits import PAIR_BUDGET, RAY_BATCH
 from .device.pack import pack_lights
 from .device.runner import pooled_runner
 from .analysis.grids import bake_grids
-from .analysis.stats import surface_stats
+from .analysis.stats import area_stats, texel_areas
 from .indirect import gather_indirect
 from .layout import bands, lightmap_size, tiles
 from .errors import BakeError
@@ -44,6 +44,7 @@ from .outputs.finite import check_lightmap
 from .outputs.report import bake_report, light_entries
 from .progress import phase, wants_bar
 from .scene.build import load_scene
+from .scene.groups import check_groups, light_groups
 from .scene.model import Scene
 from .settings import BakeSettings
 from .timing import Stages
@@ -107,6 +108,8 @@ class TileRun:
     light_info: dict = field(default_factory=dict)    # {"lights": report light list, "uv_set": int}
     totals: dict = field(default_factory=lambda: {"pairs": 0, "pairs_culled": 0, "rays": 0, "inside_rays": 0,
                                                   "samples": 0, "invalid_samples": 0, "tiles": 0})
+    groups: object = None       # ies_bake.scene.groups.LightGroups, or None
+    members: tuple = ()         # groups.members(pack): each group's packed lights, for accumulate_groups
 
     def __post_init__(self):
         # Ray arrays reused by every tile (and, with a pooled OpenCL runner, by later bakes):
@@ -123,9 +126,10 @@ class Lightmap:
 
     rows : (r0, r1) to hold only texel rows r0..r1-1 (a distributed task's part; ``offset`` =
            r0 * W is subtracted from the band's pixel indices), or None for the whole map.
-    magnitudes : the instance's :func:`triangle_magnitudes` when the caller already has them."""
+    magnitudes : the instance's :func:`triangle_magnitudes` when the caller already has them.
+    group_names : light group names: ``groups`` (G, H*W, 3) then holds each group's lux."""
 
-    def __init__(self, index: int, inst, W: int, H: int, rows=None, magnitudes=None):
+    def __init__(self, index: int, inst, W: int, H: int, rows=None, magnitudes=None, group_names=()):
         self.index, self.inst, self.W, self.H = index, inst, W, H
         r0, r1 = rows if rows is not None else (0, H)
         self.offset = r0 * W
@@ -134,6 +138,8 @@ class Lightmap:
         self.img = np.zeros(((r1 - r0) * W, 3), np.float32)
         self.cov = np.zeros((r1 - r0) * W, np.float32)
         self.counts = {"samples": 0, "invalid": 0, "overlap": 0}
+        self.group_names = tuple(group_names)
+        self.groups = np.zeros((len(self.group_names), (r1 - r0) * W, 3), np.float32) if self.group_names else None
 
     def finish(self, run: TileRun) -> InstanceResult:
         np.clip(self.cov, 0.0, 1.0, out=self.cov)
@@ -143,15 +149,24 @@ class Lightmap:
         with run.stages("dilate"):
             out = dilate(img, cov, run.settings.padding)
         c = self.counts
+        layers = {}
         with run.stages("stats"):
-            stats = surface_stats(self.inst, img, cov)
+            area = texel_areas(self.inst, self.W, self.H, cov)
+            stats = area_stats(img, cov, area)
+        if self.groups is not None:      # each group's share, dilated like the total
+            with run.stages("dilate"):
+                both = dilate(np.moveaxis(self.groups, 0, 1).reshape(self.H, self.W, -1), cov, run.settings.padding)
+            layers = {f"group.{n}": np.ascontiguousarray(both[..., 3 * g:3 * g + 3])
+                      for g, n in enumerate(self.group_names)}
+            with run.stages("stats"):
+                stats["groups"] = {n: area_stats(layers[f"group.{n}"], cov, area) for n in self.group_names}
         stats.update(samples=c["samples"], invalid_samples=c["invalid"], overlap_samples=c["overlap"])
         run.totals["samples"] += c["samples"]
         run.totals["invalid_samples"] += c["invalid"]
         # the dilated copy is the result: the raw buffers go now, before the result is handed on
         # (a streaming writer then holds one lightmap, not two)
-        self.img = self.cov = None
-        return InstanceResult(self.inst.name, self.inst.node, self.W, self.H, out, cov, stats)
+        self.img = self.cov = self.groups = None
+        return InstanceResult(self.inst.name, self.inst.node, self.W, self.H, out, cov, stats, layers)
 
 
 def tile_limit(settings: BakeSettings, lights: int) -> int:
@@ -181,7 +196,7 @@ def _bake_bands(run: TileRun, scene, sizes, bands) -> list:
         if current is None or current.index != i:
             if current is not None:
                 results.append(finish_lightmap(run, current))
-            current = Lightmap(i, scene.instances[i], *sizes[i])
+            current = Lightmap(i, scene.instances[i], *sizes[i], group_names=run.groups.names if run.groups else ())
         bake_band(run, tex, current)
         if run.bar is not None:
             run.bar.update((r1 - r0) * current.W)
@@ -249,6 +264,8 @@ def _bake_tile(run: TileRun, tex, a: int, b: int, starts: np.ndarray, lm: Lightm
         texel = pixel[starts] - lm.offset if lm.offset else pixel[starts]
         img[texel] = e[:, :3]
         cov[texel] = e[:, 3]
+        if lm.groups is not None:
+            lm.groups[:, texel] = backend.accumulate_groups(start, valid, run.members)
 
 
 def _stop_helper(helper: ThreadPoolExecutor, vis_state: dict) -> None:
@@ -317,6 +334,9 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
             shared_bar.update(1)
     sizes = [lightmap_size(inst, settings) for inst in scene.instances]
     _check_lightmap_budget(scene, sizes, settings)
+    groups = light_groups(scene, settings.light_groups)
+    if groups is not None:
+        check_groups(scene, groups, settings, client)
 
     # One helper thread takes the single-threaded work that can overlap the main thread's: the
     # BVH build while the profiles are resampled, the kernels built and the first band
@@ -382,6 +402,8 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
                    tile_limit(settings, L), stages,
                    shared_bar if shared_bar is not None else bar, hand_on,
                    {"lights": light_info, "uv_set": int(scene.uv_set)})
+        if groups is not None:
+            run.groups, run.members = groups, groups.members(pack)
         cluster = remote = None
         if tasks is None:
             results = _bake_bands(run, scene, sizes, itertools.chain([first] if first else [], band_source))
@@ -397,7 +419,8 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
         indirect = None
         if settings.bounces > 0:       # bounced light on top of the finished direct maps
             indirect = gather_indirect(scene, results, settings, vis, runner, None, stages,
-                                       remote=remote if cluster is not None else None)
+                                       remote=remote if cluster is not None else None,
+                                       groups=groups.names if groups is not None else ())
             if on_lightmap is not None:
                 run.on_lightmap = on_lightmap
                 results = [_handed_on(run, r) for r in results]
@@ -409,8 +432,10 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
 
     report = bake_report(scene, settings, pack, results, run.totals, settings.shadow_bias, backend, kernel_times, reused,
                          stages, t_start, c_start)
+    if groups is not None:
+        report["light_groups"] = groups.entries(scene, report["lights"], emissive=bool((indirect or {}).get("emissive_group")))
     if indirect is not None:
-        report.update(indirect)
+        report.update({k: v for k, v in indirect.items() if k != "emissive_group"})
     report["grids"] = [g.entry() for g in grids]
     if grids and settings.bounces > 0:
         report["warnings"].append("calculation grids hold direct light only: bounced light is not gathered at grid points")

@@ -78,6 +78,9 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grid-spacing", type=float, default=d.grid_spacing, metavar="S",
                    help=f"work-plane point spacing, m (default {d.grid_spacing:g}; also grids.json's default)")
     p.add_argument("--grids", default=None, metavar="grids.json", help="named calculation rectangles (see README)")
+    p.add_argument("--light-groups", default=None, choices=("extras", "by-profile", "by-node", "none"),
+                   help="light groups stored as EXR layers group.<name> for relighting (default: extras.light_group "
+                        "of the light nodes when any has one)")
     p.add_argument("--json", action="store_true", help="print report.json to stdout")
     p.add_argument("--max-decoded-mb", type=int, default=d.max_decoded_mb, metavar="MB",
                    help=f"budget of decoded glTF accessor data (default {d.max_decoded_mb} MiB)")
@@ -146,7 +149,7 @@ def _settings_from(args, *, default_density: float | None = None, default_bounce
                                                       else default_rays or d.indirect_rays),
         indirect_scale=args.indirect_scale,
         report_html=not args.no_report_html, work_plane=args.work_plane, grid_border=args.grid_border,
-        grid_spacing=args.grid_spacing, grids=args.grids,
+        grid_spacing=args.grid_spacing, grids=args.grids, light_groups=args.light_groups,
         max_decoded_mb=args.max_decoded_mb, max_triangles=args.max_triangles,
         max_lightmap_mb=args.max_lightmap_mb, max_ies_values=args.max_ies_values,
         **extra,

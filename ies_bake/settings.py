@@ -96,6 +96,13 @@ class BakeSettings:
       report_html : bool
           Write ``OUT/report.html`` (luminaire schedule, surface statistics, grids, warnings).
 
+    Light groups (see ies_bake.scene.groups):
+      light_groups : str or None
+          How lights are grouped; each group's share of every lightmap is stored as EXR layers
+          ``group.<name>`` for :func:`ies_bake.relight`. None: by the light nodes'
+          ``extras.light_group`` when any has one, else no groups; ``"extras"``, ``"by-profile"``,
+          ``"by-node"`` or ``"none"`` force a mode.
+
     Calculation grids (virtual surfaces; see ies_bake.analysis.grids):
       work_plane : float or None
           Height in world metres (+Y up) of a horizontal grid ``work_plane`` over the scene's
@@ -152,6 +159,7 @@ class BakeSettings:
     grid_border: float = 0.5
     grid_spacing: float = 0.25
     grids: str | None = None
+    light_groups: str | None = None
     uv_set: int = 1
     generate_uvs: bool = False
     allow_external: bool = False
@@ -205,6 +213,8 @@ class BakeSettings:
             bad("grid_border", f"must be a finite number >= 0 metres, got {self.grid_border!r}")
         if isinstance(self.grid_spacing, bool) or not isinstance(self.grid_spacing, (int, float)) or not (1e-4 <= self.grid_spacing < 1e7):
             bad("grid_spacing", f"must be a finite number >= 0.0001 metres, got {self.grid_spacing!r}")
+        if self.light_groups not in (None, "extras", "by-profile", "by-node", "none"):
+            bad("light_groups", f"must be extras, by-profile, by-node or none, got {self.light_groups!r}")
         if self.uv_set not in (0, 1):
             bad("uv_set", f"must be 0 or 1, got {self.uv_set}")
         for name in ("max_decoded_mb", "max_triangles", "max_lightmap_mb", "max_ies_values"):

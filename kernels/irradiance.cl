@@ -313,6 +313,48 @@ kernel void accumulate(const int n_texels, const int n_samples, const int n_ligh
     out[4 * t + 3] = cover;
 }
 
+/* Per light group: accumulate's mean over the valid samples of texel t, of group g's lights only
+ * (lights[start[g]] .. lights[start[g + 1] - 1], pack indices in increasing order, so each group
+ * sums its lights in the order accumulate sums them for the total). 2-D range (t, g).
+ * out (G, t, 4): R, G, B lux, 0. */
+kernel void accumulate_groups(const int n_texels, const int n_samples,
+                              global const int *start,         /* (t + 1) */
+                              global const uchar *valid,       /* (k) */
+                              global const float *contrib,     /* (L, k) */
+                              global const float *light_rgb,   /* (L, 4) multiplier * colour */
+                              global const int *group_start,   /* (G + 1) into group_lights */
+                              global const int *group_lights,  /* (L) pack indices, group-major */
+                              global float *out)               /* (G, t, 4) */
+{
+    int t = get_global_id(0);
+    int g = get_global_id(1);
+    if (t >= n_texels)
+        return;
+    int s0 = start[t];
+    int s1 = start[t + 1];
+    int j0 = group_start[g];
+    int j1 = group_start[g + 1];
+    float r = 0.0f, gr = 0.0f, b = 0.0f, count = 0.0f;
+    for (int s = s0; s < s1; ++s) {
+        if (!valid[s])
+            continue;
+        count += 1.0f;
+        for (int j = j0; j < j1; ++j) {
+            int l = group_lights[j];
+            float c = contrib[l * n_samples + s];
+            r += c * light_rgb[4 * l];
+            gr += c * light_rgb[4 * l + 1];
+            b += c * light_rgb[4 * l + 2];
+        }
+    }
+    float inv = count > 0.0f ? 1.0f / count : 0.0f;
+    int o = 4 * (g * n_texels + t);
+    out[o] = r * inv;
+    out[o + 1] = gr * inv;
+    out[o + 2] = b * inv;
+    out[o + 3] = 0.0f;
+}
+
 /* Inside-test rays (see visibility.inside for the rule): for listed samples sel[i] and directions
  * j0 .. j0 + m - 1 of the fixed hemisphere set, a ray from the sample moved off its surface by
  * offset_ray_origin (its own error bound, on the side of its unit geometric normal: the inside

@@ -18,6 +18,7 @@ class OpenCLBounce:
         self.runner, self.lk = runner, int(lk)
         self._sobol = runner.to_device(np.ascontiguousarray(sobol, np.uint32))
         self._maps: list = []
+        self._groups: list = []
 
     def set_scene(self, tri: np.ndarray, tri_map: np.ndarray, maps: np.ndarray) -> None:
         """tri (F, 16) float32, tri_map (F,) int32, maps (M, 4) int32: uploaded once per bake."""
@@ -25,11 +26,14 @@ class OpenCLBounce:
         self._tri, self._tri_map, self._mapinfo = (r.to_device(np.ascontiguousarray(a)) for a in
                                                     (tri, tri_map, maps))
 
-    def set_atlas(self, atlas: np.ndarray) -> None:
-        """atlas (texels, 4) float32 radiosity, lm/m^2: uploaded once per bounce."""
+    def set_atlas(self, atlas: np.ndarray, groups=()) -> None:
+        """atlas (texels, 4) float32 radiosity, lm/m^2: uploaded once per bounce. groups: one more
+        atlas of the same layout per light group, looked up by :meth:`gather_groups`."""
         self._release()
-        self._atlas = None          # the old one goes before the new one is allocated
+        self._atlas = None          # the old ones go before the new ones are allocated
+        self._groups = []
         self._atlas = self.runner.to_device(np.ascontiguousarray(atlas, np.float32))
+        self._groups = [self.runner.to_device(np.ascontiguousarray(a, np.float32)) for a in groups]
 
     def _soa(self, name: str, a: np.ndarray):
         r = self.runner
@@ -39,10 +43,16 @@ class OpenCLBounce:
         """The mean over K rays per point: pos/geo (n, 3) float32 (metres, unit), key (n,) uint32,
         eps metres, shift (3,) the tracer's centre, trace(org, dir) -> (n K,) int32 closest hits.
         Returns (n, 8) float32 as ``gather_accumulate`` writes it."""
+        return self.gather_groups(pos, geo, key, bounce, eps, shift, trace, groups=False)[0]
+
+    def gather_groups(self, pos, geo, key, bounce: int, eps: float, shift, trace, *, groups: bool = True) -> np.ndarray:
+        """:meth:`gather` for the total atlas and then every group atlas of :meth:`set_atlas`, over
+        the same rays, traced once: (1 + G, n, 8) float32 (the total first; G = 0 if not ``groups``)."""
         r, cl, lk = self.runner, self.runner.cl, self.lk
         n = int(pos.shape[0])
         nr = n << lk
-        out = np.empty((n, 8), np.float32)
+        atlases = [self._atlas] + (list(self._groups) if groups else [])
+        out = np.empty((len(atlases), n, 8), np.float32)
         if n == 0:
             return out
         self._release()
@@ -63,11 +73,14 @@ class OpenCLBounce:
         prim = trace(*views)
         self._release()
         hits = r.scratch("gather_hits", 16 * nr)
-        r.launch("gather_hits", nr, np.int32(nr), r.upload("gather_prim", np.ascontiguousarray(prim, np.int32)),
-                 bo, bd, self._tri, self._tri_map, self._mapinfo, self._atlas, hits)
-        res = r.scratch("gather_out", out.nbytes)
-        r.launch("gather_accumulate", n, np.int32(n), np.int32(lk), hits, res)
-        return r.read(res, out)
+        prim_buf = r.upload("gather_prim", np.ascontiguousarray(prim, np.int32))
+        res = r.scratch("gather_out", out[0].nbytes)
+        for g, atlas in enumerate(atlases):      # light is linear: each group's lookups on the same hits
+            r.launch("gather_hits", nr, np.int32(nr), prim_buf, bo, bd, self._tri, self._tri_map, self._mapinfo,
+                     atlas, hits)
+            r.launch("gather_accumulate", n, np.int32(n), np.int32(lk), hits, res)
+            r.read(res, out[g])
+        return out
 
     def _release(self) -> None:
         for arr in self._maps:
@@ -78,3 +91,4 @@ class OpenCLBounce:
         """Hand the mapped ray arrays back and drop the atlas (the runner outlives this)."""
         self._release()
         self._atlas = None
+        self._groups = []

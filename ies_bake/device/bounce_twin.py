@@ -115,15 +115,20 @@ class BounceTwin:
 
     def set_scene(self, tri, tri_map, maps) -> None:
         self.tri, self.tri_map, self.maps = tri, tri_map, maps
+        self.groups = []
 
-    def set_atlas(self, atlas) -> None:
-        self.atlas = atlas
+    def set_atlas(self, atlas, groups=()) -> None:
+        self.atlas, self.groups = atlas, list(groups)
 
     def gather(self, pos, geo, key, bounce: int, eps: float, shift, trace) -> np.ndarray:
+        return self.gather_groups(pos, geo, key, bounce, eps, shift, trace, groups=False)[0]
+
+    def gather_groups(self, pos, geo, key, bounce: int, eps: float, shift, trace, *, groups: bool = True):
         org, dirs = gather_rays(pos, geo, key, self.sobol, self.lk, bounce, eps, shift)
         prim = trace(org, dirs)
-        return gather_accumulate(gather_hits(prim, org, dirs, self.tri, self.tri_map, self.maps,
-                                             self.atlas), self.lk)
+        atlases = [self.atlas] + (self.groups if groups else [])
+        return np.stack([gather_accumulate(gather_hits(prim, org, dirs, self.tri, self.tri_map, self.maps, a), self.lk)
+                         for a in atlases])
 
     def close(self) -> None:
         pass

@@ -9,6 +9,7 @@ written independently of the kernel source, from the same definitions:
                 direction (x - o)/|x - o|, tfar = |x - o| - (bias or visibility.end_offset(x))
     accumulate[t] = sum over valid s in t of sum_l contrib[l, s] * rgb_l, divided by the valid count;
                     coverage = sum of the valid samples' weights
+    accumulate_groups[g, t] = accumulate's RGB over the lights of group g only
 """
 from __future__ import annotations
 
@@ -120,20 +121,40 @@ class NumpyBackend:
 
     def accumulate(self, start, valid, contrib=None, weight=None):
         contrib = self._c if contrib is None else contrib
-        start = np.asarray(start, np.int64)
-        t = start.shape[0] - 1
-        out = np.zeros((t, 4), np.float32)
-        if t <= 0:
-            return out
-        per_sample = contrib.astype(np.float64).T @ self.pack.rgb[:, :3].astype(np.float64)  # (k, 3)
-        v = np.asarray(valid, bool)
-        per_sample[~v] = 0.0
-        csum = np.concatenate([np.zeros((1, 3)), np.cumsum(per_sample, axis=0)])
-        ccount = np.concatenate([[0], np.cumsum(v)])
-        w = np.ones(v.shape[0]) if weight is None else np.asarray(weight, np.float64)
-        cweight = np.concatenate([[0.0], np.cumsum(np.where(v, w, 0.0))])
-        sums = csum[start[1:]] - csum[start[:-1]]
-        counts = (ccount[start[1:]] - ccount[start[:-1]]).astype(np.float64)
-        out[:, :3] = sums / np.where(counts > 0, counts, 1.0)[:, None]
-        out[:, 3] = cweight[start[1:]] - cweight[start[:-1]]
+        return texel_means(contrib, self.pack.rgb, start, valid, weight)
+
+    def accumulate_groups(self, start, valid, members, contrib=None):
+        """Twin of ``accumulate_groups``: (G, t, 3) float32, :meth:`accumulate`'s RGB per group of
+        ``members`` (group_start (G+1,), group_lights (n,)), the other lights' colour set to 0."""
+        contrib = self._c if contrib is None else contrib
+        gstart, glights = (np.asarray(a, np.int64) for a in members)
+        G, t = gstart.shape[0] - 1, np.asarray(start).shape[0] - 1
+        out = np.zeros((G, max(t, 0), 3), np.float32)
+        for g in range(G if t > 0 else 0):
+            rgb = np.zeros_like(self.pack.rgb)
+            sel = glights[gstart[g]:gstart[g + 1]]
+            rgb[sel] = self.pack.rgb[sel]
+            out[g] = texel_means(contrib, rgb, start, valid)[:, :3]
         return out
+
+
+def texel_means(contrib, rgb, start, valid, weight=None) -> np.ndarray:
+    """(t, 4) float32: per texel (samples start[t]..start[t+1]-1) the mean over valid samples of
+    sum_l contrib[l, s] * rgb[l] (lux), and the sum of the valid samples' weights; float64 inside."""
+    start = np.asarray(start, np.int64)
+    t = start.shape[0] - 1
+    out = np.zeros((max(t, 0), 4), np.float32)
+    if t <= 0:
+        return out
+    per_sample = np.asarray(contrib).astype(np.float64).T @ np.asarray(rgb)[:, :3].astype(np.float64)  # (k, 3)
+    v = np.asarray(valid, bool)
+    per_sample[~v] = 0.0
+    csum = np.concatenate([np.zeros((1, 3)), np.cumsum(per_sample, axis=0)])
+    ccount = np.concatenate([[0], np.cumsum(v)])
+    w = np.ones(v.shape[0]) if weight is None else np.asarray(weight, np.float64)
+    cweight = np.concatenate([[0.0], np.cumsum(np.where(v, w, 0.0))])
+    sums = csum[start[1:]] - csum[start[:-1]]
+    counts = (ccount[start[1:]] - ccount[start[:-1]]).astype(np.float64)
+    out[:, :3] = sums / np.where(counts > 0, counts, 1.0)[:, None]
+    out[:, 3] = cweight[start[1:]] - cweight[start[:-1]]
+    return out

@@ -39,6 +39,7 @@ from ..device.limits import RAY_BATCH
 from ..outputs.dilate import dilate
 from ..analysis.stats import area_stats
 from ..scene import materials
+from ..scene.groups import EMISSIVE
 from ..settings import check_rays
 from ..visibility import POSITION_ERROR, TRACER_ERROR, EmbreeVisibility
 from .maps import build_atlas, gather_points, surface_maps_of, upsample_weights
@@ -57,6 +58,7 @@ class _Inst:
     direct_rows: np.ndarray = None  # rows of texels gathered directly (no tap)
     usable: np.ndarray = None     # (n,) coarse points that serve texels
     indirect: np.ndarray = None   # (m, 3) float64 running sum of E_1 .. E_k at texels
+    group_indirect: np.ndarray = None   # (G, m, 3) float64, the same per light group
     var: np.ndarray = None        # (m,) sum over bounces of the squared half-difference
 
 
@@ -115,6 +117,16 @@ def gather_points_into(out, backend, pos, geo, keys, bounce: int, eps: float, tr
         out[a:b] = backend.gather(pos[a:b], geo[a:b], keys[a:b], bounce, eps, shift, trace)
 
 
+def gather_groups_into(out, backend, pos, geo, keys, bounce: int, eps: float, trace, lk: int) -> None:
+    """:func:`gather_points_into` for the total and every group atlas over the same rays:
+    ``out`` (1 + G, n, 8) float32 <- the bounce backend's ``gather_groups``."""
+    shift = np.zeros(3)
+    step = max(1, RAY_BATCH >> lk)
+    for a in range(0, pos.shape[0], step):
+        b = min(pos.shape[0], a + step)
+        out[:, a:b] = backend.gather_groups(pos[a:b], geo[a:b], keys[a:b], bounce, eps, shift, trace)
+
+
 def gather_offset(vis, shadow_bias: float | None) -> float:
     """Gather-ray origin offset along the geometric normal, metres: ``shadow_bias`` when the user
     fixed one, else the floating-point error bound of visibility's offset rule
@@ -129,7 +141,7 @@ def gather_offset(vis, shadow_bias: float | None) -> float:
 
 
 def gather_indirect(scene, results, settings, vis, runner, eps: float | None, stages, *, surface_maps=None,
-                    remote=None) -> dict:
+                    remote=None, groups=()) -> dict:
     """Add ``settings.bounces`` bounces to the direct ``results`` (list of InstanceResult, in
     scene order) in place: ``irradiance`` becomes the total, ``layers`` gets ``direct`` and
     ``indirect`` (lux), ``stats`` the total's lux figures plus ``indirect_share`` (indirect over
@@ -141,7 +153,13 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
     :func:`gather_offset`. remote : None, or an object whose ``set_atlas(info, atlas)`` takes each
     bounce's radiosity atlas and ``gather(pos, geo, keys, bounce, eps)`` returns the (n, 8) records
     of :meth:`gather` for those points, computed elsewhere by the same code (ies_bake.distributed:
-    one pass over the cluster a bounce)."""
+    one pass over the cluster a bounce).
+
+    groups : light group names whose direct share each result holds as layer ``group.<name>``:
+    each group's bounces are gathered from its own radiosity over the same rays, taps and usable
+    points as the total (light is linear), and its layer becomes its direct + indirect share, with
+    ``stats["groups"][name]`` updated. Emitted light of emissive surfaces is then the group
+    ``emissive`` (returned ``emissive_group``: True). Not with ``remote``."""
     surface_maps = surface_maps or materials.surface_maps
     lk = check_rays(settings.indirect_rays)
     K = 1 << lk
@@ -166,6 +184,18 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
                                    var=np.zeros(texels.shape[0])))
             tri, owner = triangle_tables(scene, vis)
             backend.set_scene(tri, owner, np.zeros((max(len(results), 1), 4), np.int32))
+            gnames = list(groups)
+            emissive = bool(gnames) and any(it.fine.emission is not None for it in insts)
+            if emissive:
+                gnames.append(EMISSIVE)
+            ng = len(gnames)
+            if ng and remote is not None:
+                raise ValueError("light groups are not gathered on a cluster")
+            # each group's E_k per instance (dilated lux): its direct share first; emission has none
+            G_prev = [[r.layers[f"group.{n}"] if n != EMISSIVE or not emissive else np.zeros_like(r.irradiance)
+                       for r in results] for n in gnames]
+            for it in insts:
+                it.group_indirect = np.zeros((ng, it.texels.shape[0], 3))
         def trace(org, dirs):
             with stages("gather_trace"):
                 return vis.closest_shifted(org, dirs)
@@ -174,6 +204,11 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
             if remote is not None:
                 rep.rays += pos.shape[0] * K
                 return remote.gather(pos, geo, keys, bounce, eps)
+            if ng:
+                out = np.empty((1 + ng, pos.shape[0], 8), np.float32)
+                gather_groups_into(out, backend, pos, geo, keys, bounce, eps, trace, lk)
+                rep.rays += pos.shape[0] * K
+                return out
             out = np.empty((pos.shape[0], 8), np.float32)
             gather_points_into(out, backend, pos, geo, keys, bounce, eps, trace, lk)
             rep.rays += pos.shape[0] * K
@@ -193,14 +228,32 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
                     maps.append(dilate(B.reshape(r.height, r.width, 3), r.coverage, max(2, settings.padding)))
                 atlas, info = build_atlas(maps)
                 del maps
+                group_atlases = []
+                for g, n in enumerate(gnames):
+                    gm = []
+                    for i, (r, it) in enumerate(zip(results, insts)):
+                        B = np.zeros((r.height * r.width, 3), np.float32)
+                        idx = it.texels
+                        B[idx] = it.fine.albedo[idx] * G_prev[g][i].reshape(-1, 3)[idx]
+                        if k == 1 and n == EMISSIVE and it.fine.emission is not None:
+                            B[idx] += np.float32(np.pi) * it.fine.emission[idx]
+                        gm.append(dilate(B.reshape(r.height, r.width, 3), r.coverage, max(2, settings.padding)))
+                    group_atlases.append(build_atlas(gm)[0])
                 if remote is not None:
                     remote.set_atlas(info, atlas)
                 else:
                     backend.set_scene(tri, owner, info)
-                    backend.set_atlas(atlas)
-                del atlas
+                    if ng:
+                        backend.set_atlas(atlas, group_atlases)
+                    else:
+                        backend.set_atlas(atlas)
+                del atlas, group_atlases
             with stages("gather"):
                 coarse = [run(it.pts.pos, it.pts.geo, point_keys(2 * i, it.pts.pix), k) for i, it in enumerate(insts)]
+            coarse_groups = [None] * len(insts)
+            if ng:          # (1 + G, n, 8): the total first
+                coarse_groups = [c[1:] for c in coarse]
+                coarse = [c[0] for c in coarse]
             energy = 0.0
             with stages("upsample"):
                 for i, (r, it) in enumerate(zip(results, insts)):
@@ -212,14 +265,26 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
                     e = np.einsum("mk,mkc->mc", it.wts.astype(np.float64), c[np.maximum(it.taps, 0), :3])
                     d2 = np.einsum("mk,mk->m", it.wts.astype(np.float64),
                                    (c[np.maximum(it.taps, 0), 4:7] ** 2).mean(axis=2))
+                    eg = [np.einsum("mk,mkc->mc", it.wts.astype(np.float64),
+                                    cg.astype(np.float64)[np.maximum(it.taps, 0), :3]) for cg in coarse_groups[i]] \
+                        if ng else []
                     if it.direct_rows.size:
                         rows = it.direct_rows
                         row = np.searchsorted(it.fine.idx, it.texels[rows])
                         g = run(it.fine.pos[row], it.fine.geo[row], point_keys(2 * i + 1, it.texels[rows]), k)
+                        if ng:
+                            for gi in range(ng):
+                                eg[gi][rows] = g[1 + gi, :, :3]
+                            g = g[0]
                         e[rows] = g[:, :3]
                         d2[rows] = (g[:, 4:7].astype(np.float64) ** 2).mean(axis=1)
                     it.indirect += e
                     it.var += d2
+                    for gi in range(ng):
+                        it.group_indirect[gi] += eg[gi]
+                        gimg = np.zeros((r.height * r.width, 3), np.float32)
+                        gimg[it.texels] = eg[gi]
+                        G_prev[gi][i] = dilate(gimg.reshape(r.height, r.width, 3), r.coverage, max(2, settings.padding))
                     img = np.zeros((r.height * r.width, 3), np.float32)
                     img[it.texels] = e
                     energy += float((e.mean(axis=1) * it.fine.area[it.texels]).sum())
@@ -234,6 +299,14 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
                 direct = r.irradiance
                 r.layers = {**r.layers, "direct": direct, "indirect": ind}
                 r.irradiance = direct + ind
+                gstats = {}
+                for gi, n in enumerate(gnames):       # each group: its direct share + its bounces
+                    img = np.zeros((r.height * r.width, 3), np.float32)
+                    img[it.texels] = it.group_indirect[gi]
+                    gind = dilate(img.reshape(r.height, r.width, 3), r.coverage, settings.padding)
+                    layer = gind if n == EMISSIVE and emissive else r.layers[f"group.{n}"] + gind
+                    r.layers[f"group.{n}"] = layer
+                    gstats[n] = area_stats(layer, r.coverage, it.fine.area)
                 area = it.fine.area[it.texels].astype(np.float64)
                 e_ind = it.indirect.mean(axis=1)
                 e_dir = direct.reshape(-1, 3)[it.texels].astype(np.float64).mean(axis=1)
@@ -244,8 +317,13 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
                 stats["indirect_error_rms_rel"] = (float(np.sqrt(np.average(it.var, weights=area)) / mean_ind)
                                                    if mean_ind > 0 and area.sum() > 0 else 0.0)
                 r.stats.update(stats)
+                if gnames:
+                    r.stats["groups"] = gstats
     finally:
         backend.close()
         if own_vis:
             vis.close()
-    return rep.as_dict()
+    out = rep.as_dict()
+    if ng:
+        out["emissive_group"] = emissive
+    return out

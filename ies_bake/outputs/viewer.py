@@ -226,6 +226,8 @@ def _manifest(out: Path, report: dict):
         raise BakeError(where, "outputs.gltf", f"{gname} is not in {out}")
     layers = report.get("layers") or []
     groups = report.get("light_groups") or []
+    if isinstance(groups, list):        # a bake's report lists {name, lights, ...} per group
+        groups = [g.get("name") if isinstance(g, dict) else g for g in groups]
     if not (isinstance(layers, list) and all(isinstance(x, str) and _LAYER_NAME.match(x) for x in layers)
             and len(set(layers)) == len(layers) and "total" not in layers):
         raise BakeError(where, "layers", f"must be distinct names of letters, digits, _ or - "

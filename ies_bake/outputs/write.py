@@ -237,7 +237,8 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None,
 
             t = time.perf_counter()
             if any(r.layers for r in result.instances):
-                report["layers"] = sorted({name for r in result.instances for name in r.layers})
+                report["layers"] = sorted({name for r in result.instances for name in r.layers
+                                           if not name.startswith("group.")})     # groups: light_groups
             pages = write_viewer(stage, {**report, "outputs": written})
             written["viewer"] = [str(out / Path(p).relative_to(stage)) for p in pages]
             times["viewer"] = time.perf_counter() - t

@@ -10,7 +10,7 @@ from ..guards import LoadLimits
 from ..photometry.profile import IESProfile
 from .gltf_format import UNDERSTOOD_EXTENSIONS
 from .gltf_read import GltfAsset, as_object, get_index, get_int, get_number, read_asset
-from .lights import check_multiplier, ies_profile, light_color, light_list, light_rotation, punctual_profile
+from .lights import check_multiplier, ies_profile, light_color, light_group, light_list, light_rotation, punctual_profile
 from .materials import read_materials
 from .meshes import Primitive, check_triangle_budget, decode_mesh, mesh_instance, mesh_with_uvs
 from .model import Instance, Light, Scene, UniqueNames, recentre, safe_name
@@ -91,6 +91,7 @@ def build_scene(asset: GltfAsset, *, uv_set: int = 1, generate_uvs: bool = False
                             "GPU instancing is not supported; expand the instances into nodes first")
         raw_name = node.get("name")
         fallback = f"node{node_index}"
+        n_lights = len(lights)
         if "mesh" in node:
             m = get_index(path, doc, node, "mesh", nptr, "meshes")
             if "skin" in node:
@@ -132,6 +133,10 @@ def build_scene(asset: GltfAsset, *, uv_set: int = 1, generate_uvs: bool = False
                 entry_name = khr_lights[li].get("name") if isinstance(khr_lights[li], dict) else None
                 lights.append(_make_light(world, node_index, -1, raw_name or entry_name, fallback, profiles,
                                           profile_keys[key], multiplier, color, light_names, warnings))
+        if len(lights) > n_lights:
+            group = light_group(path, node, nptr)
+            for light in lights[n_lights:]:
+                light.group = group
     origin = recentre(path, instances, lights)
     materials = read_materials(asset, instances, warnings)
     return Scene(path=path, instances=instances, lights=lights, profiles=profiles, asset=asset, warnings=warnings,

@@ -163,3 +163,17 @@ def light_list(asset: GltfAsset, ext: str) -> list:
     return get_list(asset.path, block, "lights", f"/extensions/{ext}", default=[])
 
 
+
+
+def light_group(path, node: dict, nptr: str) -> str | None:
+    """The light node's ``extras.light_group``: a non-empty string (its light group, see
+    :mod:`ies_bake.scene.groups`), or None when absent. ``extras`` that is not an object carries
+    no group (glTF leaves extras free); a ``light_group`` that is not a non-empty string is a
+    GltfError at its JSON pointer."""
+    extras = node.get("extras")
+    if not isinstance(extras, dict) or "light_group" not in extras:
+        return None
+    g = extras["light_group"]
+    if not isinstance(g, str) or not g.strip():
+        raise GltfError(path, nptr + "/extras/light_group", f"must be a non-empty string, found {g!r}")
+    return g

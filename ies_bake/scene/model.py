@@ -59,6 +59,7 @@ class Light:
     world_from_light : (3, 3) float64, orthonormal, det +1 (light frame: photometric (0, 0) = -Z)
     profile : the IESProfile; profile_key : index into ``Scene.profiles`` (shared profiles share it)
     multiplier : float >= 0; color : (3,) float64 in [0, 1], linear RGB
+    group : the node's ``extras.light_group`` (a non-empty string, as written), or None
     """
 
     name: str
@@ -70,6 +71,7 @@ class Light:
     profile_key: int
     multiplier: float
     color: np.ndarray
+    group: str | None = None
 
 
 @dataclass
