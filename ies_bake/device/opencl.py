@@ -317,22 +317,27 @@ class OpenCLBackend:
                  r.upload("weight", w), contrib_buf, self._rgb, buf)
         return r.read(buf, out)
 
-    def accumulate_groups(self, start: np.ndarray, valid: np.ndarray, members) -> np.ndarray:
-        """Per light group, :meth:`accumulate`'s RGB over the group's lights only, from the device's
-        own contribution (call after :meth:`accumulate`, which hands the mapped pairs back).
-        start, valid : as for accumulate; members : (group_start (G+1,) int32, group_lights (n,)
-        int32), :meth:`ies_bake.scene.groups.LightGroups.members`. Returns (G, t, 3) float32 lux."""
+    def accumulate_groups(self, start: np.ndarray, valid: np.ndarray, members,
+                          contrib: np.ndarray | None = None) -> np.ndarray:
+        """Per light group, :meth:`accumulate`'s RGB over the group's lights only. start, valid,
+        contrib : as for accumulate (None: the device's own contribution, occluded pairs zeroed);
+        members : (group_start (G+1,) int32, group_lights (n,) int32),
+        :meth:`ies_bake.scene.groups.LightGroups.members`. Returns (G, t, 3) float32 lux."""
         r = self.runner
         gstart, glights = members
         G, t = int(gstart.shape[0]) - 1, int(start.shape[0]) - 1
         out = np.zeros((G, max(t, 0), 4), np.float32)
-        if t <= 0 or G <= 0 or self._cbuf is None:
+        if t <= 0 or G <= 0 or (contrib is None and self._cbuf is None):
             return out[..., :3]
-        self._release_contrib()
+        if contrib is None:
+            self._release_contrib()       # unmapped: the host's zeroed pairs are the device's
+            contrib_buf = self._cbuf
+        else:
+            contrib_buf = r.upload("contrib_in", np.ascontiguousarray(contrib, np.float32))
         buf = r.scratch("group_texels", out.nbytes)
         r.launch("accumulate_groups", t, np.int32(t), np.int32(self._k),
                  r.upload("start", start.astype(np.int32, copy=False)),
                  r.upload("valid", np.ascontiguousarray(valid, dtype=bool).view(np.uint8)),
-                 self._cbuf, self._rgb, r.upload("group_start", np.ascontiguousarray(gstart, np.int32)),
+                 contrib_buf, self._rgb, r.upload("group_start", np.ascontiguousarray(gstart, np.int32)),
                  r.upload("group_lights", np.ascontiguousarray(glights, np.int32)), buf, rows=G)
         return r.read(buf, out)[..., :3]
