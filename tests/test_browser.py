@@ -382,3 +382,34 @@ def test_lit_view_uses_the_gltf_base_colour(baked, browser, tmp_path):
                                        err_msg=f"{name}: E {lo:.1f}..{hi:.1f}")
     finally:
         stop()
+
+
+def test_baked_light_groups_get_one_dimmer_each(browser, tmp_path):
+    """A real bake by profile: one slider per group from report.json, and the group of the
+    downlights at 0 takes the light under downlight_2 away (its EXR layer, not a synthetic one)."""
+    from ies_bake.demo import LUMINAIRES, run_demo
+
+    out = tmp_path / "groups"
+    report = run_demo(out, BakeSettings(texel_density=12, samples=1, previews=False, report_html=False,
+                                        light_groups="by-profile"))
+    names = [g["name"] for g in report["light_groups"]]
+    down = next(g["name"] for g in report["light_groups"] if "downlight_2" in g["lights"])
+    scene = ies_bake.load_scene(report["outputs"]["scene"])
+    floor = Surface(out, scene, "floor")
+    p = _floor_points(LUMINAIRES)["under_downlight"]
+    url, stop = start_server(out)
+    try:
+        _load(browser, f"{url}index.html?{POSE}&view=lux")
+        assert browser.evaluate("document.querySelectorAll('#groups input[type=range]').length") == len(names)
+        decode = _decoder(browser.evaluate("window.iesbake.manifest"))
+        panel = _panel(browser)
+        full = decode(_pixel(browser, _shot(browser), p, panel))[0]
+        assert full == pytest.approx(floor.at(p)[0], rel=0.15)
+        browser.evaluate(f"window.iesbake.set({{groups: {{{json.dumps(down)}: 0}}}})")
+        off = decode(_pixel(browser, _shot(browser), p, panel))[0]
+        rest = Surface(out, scene, "floor")          # the total less the group's layer, from the EXR
+        rest.lux = rest.lux - ies_bake.read_exr(out / "floor.exr").layers[f"group.{down}"] @ np.array([0.2126, 0.7152, 0.0722])
+        assert rest.at(p)[0] < 0.5 * floor.at(p)[0]                  # the downlights are most of it
+        assert off == pytest.approx(rest.at(p)[0], rel=0.15)
+    finally:
+        stop()

@@ -242,3 +242,37 @@ def test_cli_light_groups_flag(room, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:           # argparse: one usage line, exit status 2
         main(["bake", str(room), "-o", str(tmp_path / "bad"), "--light-groups", "by-colour"])
     assert e.value.code == 2 and "--light-groups" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kind", ["opencl", "numpy"])
+def test_gather_groups_traces_once_and_looks_up_every_atlas(kind):
+    from ies_bake.device import bounce_twin
+    from ies_bake.device.bounce import OpenCLBounce
+    from ies_bake.device.runner import Runner
+    from ies_bake.indirect.qmc import point_keys, sobol_2d
+    from test_bounce_kernels import _points, _scene_tables
+
+    rng = np.random.default_rng(5)
+    lk = 5
+    pos, geo = _points(rng, 200)
+    key = point_keys(1, np.arange(200))
+    tri, tri_map, info, atlas = _scene_tables(rng)
+    other = rng.uniform(0, 3, atlas.shape).astype(np.float32)
+    sob = sobol_2d(1 << (lk - 1))
+    backend = OpenCLBounce(Runner("auto"), sob, lk) if kind == "opencl" else bounce_twin.BounceTwin(sob, lk)
+    backend.set_scene(tri, tri_map, info)
+    traced = []
+
+    def trace(org, dirs):            # a fixed pseudo-random hit per ray, the same for every call
+        traced.append(org.shape[0])
+        return (np.arange(org.shape[0]) * 7919 % (tri.shape[0] + 5) - 5).astype(np.int32)
+
+    backend.set_atlas(atlas, [other, atlas + other])
+    both = backend.gather_groups(pos, geo, key, 1, 1e-3, np.zeros(3), trace)
+    assert traced == [200 << lk] and both.shape == (3, 200, 8)     # one trace for the total and every group
+    for a, want in ((atlas, both[0]), (other, both[1])):
+        backend.set_atlas(a)
+        assert np.array_equal(backend.gather(pos, geo, key, 1, 1e-3, np.zeros(3), trace), want)
+    # light is linear: the atlas of the sum gives the sum of the means (float32 rounding)
+    assert np.abs(both[2, :, :3] - both[0, :, :3] - both[1, :, :3]).max() <= RTOL * both[2, :, :3].max()
+    backend.close()
