@@ -55,6 +55,7 @@ class Mode:
         (``indirect_rays`` values), the reference run's ray count and the K whose gather rays are
         timed against raw Embree
     distributed_* : the ``distributed`` section's room (lightmap side, triangles, lights)
+    groups_resolution : the ``groups`` section's demo room lightmap side
     """
 
     name: str
@@ -83,6 +84,7 @@ class Mode:
     distributed_resolution: int = 2048
     distributed_triangles: int = 2_448
     distributed_lights: int = 8
+    groups_resolution: int = 128
 
 
 _BASE = {"triangles": 80_000, "lights": 8, "resolution": 512, "samples": 1, "tile_size": 262144}
@@ -118,7 +120,8 @@ MODES = {
         point_timeout_s=120.0, point_repeats=1, point_repeat_below_s=0.0,
         process_resolution=64, process_repeats=1, process_numpy_resolution=32,
         indirect_resolution=32, indirect_triangles=2_000, indirect_rays=(16, 32), indirect_reference_rays=64,
-        indirect_rate_rays=16, distributed_resolution=64, distributed_triangles=1_000, distributed_lights=2),
+        indirect_rate_rays=16, distributed_resolution=64, distributed_triangles=1_000, distributed_lights=2,
+        groups_resolution=24),
 }
 
 

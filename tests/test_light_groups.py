@@ -276,3 +276,13 @@ def test_gather_groups_traces_once_and_looks_up_every_atlas(kind):
     # light is linear: the atlas of the sum gives the sum of the means (float32 rounding)
     assert np.abs(both[2, :, :3] - both[0, :, :3] - both[1, :, :3]).max() <= RTOL * both[2, :, :3].max()
     backend.close()
+
+
+def test_group_layers_do_not_depend_on_tiles_or_threads(room):
+    settings = _settings(bounces=1, light_groups="by-profile")
+    a = _groups(bake(str(room), settings, progress=False))
+    b = _groups(bake(str(room), replace(settings, tile_size=256, threads=1), progress=False))
+    assert a.keys() == b.keys()
+    for name in a:
+        assert a[name].keys() == b[name].keys()
+        assert all(np.array_equal(a[name][g], b[name][g]) for g in a[name])

@@ -31,6 +31,7 @@ SECTIONS = [
     ("scaling", "scaling"),
     ("process", "process"),
     ("indirect", "indirect"),
+    ("groups", "groups"),
     ("distributed", "distributed"),
 ]
 

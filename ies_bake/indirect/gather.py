@@ -58,7 +58,7 @@ class _Inst:
     direct_rows: np.ndarray = None  # rows of texels gathered directly (no tap)
     usable: np.ndarray = None     # (n,) coarse points that serve texels
     indirect: np.ndarray = None   # (m, 3) float64 running sum of E_1 .. E_k at texels
-    group_indirect: np.ndarray = None   # (G, m, 3) float64, the same per light group
+    group_indirect: np.ndarray = None   # (m, 3 G) float64, the same per light group (channels 3g..3g+2)
     var: np.ndarray = None        # (m,) sum over bounces of the squared half-difference
 
 
@@ -191,11 +191,13 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
             ng = len(gnames)
             if ng and remote is not None:
                 raise ValueError("light groups are not gathered on a cluster")
-            # each group's E_k per instance (dilated lux): its direct share first; emission has none
-            G_prev = [[r.layers[f"group.{n}"] if n != EMISSIVE or not emissive else np.zeros_like(r.irradiance)
-                       for r in results] for n in gnames]
+            # each group's E_k per instance, dilated lux, the groups side by side as (H, W, 3 G)
+            # (dilation and the maps treat channels alike, so one pass serves every group): the
+            # direct shares first; emission has none
+            G_prev = [np.concatenate([r.layers[f"group.{n}"] if n != EMISSIVE else np.zeros_like(r.irradiance)
+                                      for n in gnames], axis=2) if ng else None for r in results]
             for it in insts:
-                it.group_indirect = np.zeros((ng, it.texels.shape[0], 3))
+                it.group_indirect = np.zeros((it.texels.shape[0], 3 * ng))
         def trace(org, dirs):
             with stages("gather_trace"):
                 return vis.closest_shifted(org, dirs)
@@ -228,17 +230,18 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
                     maps.append(dilate(B.reshape(r.height, r.width, 3), r.coverage, max(2, settings.padding)))
                 atlas, info = build_atlas(maps)
                 del maps
-                group_atlases = []
-                for g, n in enumerate(gnames):
-                    gm = []
-                    for i, (r, it) in enumerate(zip(results, insts)):
-                        B = np.zeros((r.height * r.width, 3), np.float32)
-                        idx = it.texels
-                        B[idx] = it.fine.albedo[idx] * G_prev[g][i].reshape(-1, 3)[idx]
-                        if k == 1 and n == EMISSIVE and it.fine.emission is not None:
-                            B[idx] += np.float32(np.pi) * it.fine.emission[idx]
-                        gm.append(dilate(B.reshape(r.height, r.width, 3), r.coverage, max(2, settings.padding)))
-                    group_atlases.append(build_atlas(gm)[0])
+                gm = []
+                for i, (r, it) in enumerate(zip(results, insts)):
+                    if not ng:
+                        break
+                    B = np.zeros((r.height * r.width, 3 * ng), np.float32)
+                    idx = it.texels
+                    B[idx] = np.tile(it.fine.albedo[idx], ng) * G_prev[i].reshape(-1, 3 * ng)[idx]
+                    if k == 1 and emissive and it.fine.emission is not None:
+                        B[idx, -3:] += np.float32(np.pi) * it.fine.emission[idx]
+                    gm.append(dilate(B.reshape(r.height, r.width, 3 * ng), r.coverage, max(2, settings.padding)))
+                group_atlases = [build_atlas([m[..., 3 * g:3 * g + 3] for m in gm])[0] for g in range(ng)]
+                del gm
                 if remote is not None:
                     remote.set_atlas(info, atlas)
                 else:
@@ -265,26 +268,25 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
                     e = np.einsum("mk,mkc->mc", it.wts.astype(np.float64), c[np.maximum(it.taps, 0), :3])
                     d2 = np.einsum("mk,mk->m", it.wts.astype(np.float64),
                                    (c[np.maximum(it.taps, 0), 4:7] ** 2).mean(axis=2))
-                    eg = [np.einsum("mk,mkc->mc", it.wts.astype(np.float64),
-                                    cg.astype(np.float64)[np.maximum(it.taps, 0), :3]) for cg in coarse_groups[i]] \
-                        if ng else []
+                    if ng:       # (m, 3 G): every group's upsampling with the total's taps and weights
+                        cg = np.moveaxis(coarse_groups[i][:, :, :3], 0, 1).reshape(-1, 3 * ng).astype(np.float64)
+                        eg = np.einsum("mk,mkc->mc", it.wts.astype(np.float64), cg[np.maximum(it.taps, 0)])
                     if it.direct_rows.size:
                         rows = it.direct_rows
                         row = np.searchsorted(it.fine.idx, it.texels[rows])
                         g = run(it.fine.pos[row], it.fine.geo[row], point_keys(2 * i + 1, it.texels[rows]), k)
                         if ng:
-                            for gi in range(ng):
-                                eg[gi][rows] = g[1 + gi, :, :3]
+                            eg[rows] = np.moveaxis(g[1:, :, :3], 0, 1).reshape(-1, 3 * ng)
                             g = g[0]
                         e[rows] = g[:, :3]
                         d2[rows] = (g[:, 4:7].astype(np.float64) ** 2).mean(axis=1)
                     it.indirect += e
                     it.var += d2
-                    for gi in range(ng):
-                        it.group_indirect[gi] += eg[gi]
-                        gimg = np.zeros((r.height * r.width, 3), np.float32)
-                        gimg[it.texels] = eg[gi]
-                        G_prev[gi][i] = dilate(gimg.reshape(r.height, r.width, 3), r.coverage, max(2, settings.padding))
+                    if ng:
+                        it.group_indirect += eg
+                        gimg = np.zeros((r.height * r.width, 3 * ng), np.float32)
+                        gimg[it.texels] = eg
+                        G_prev[i] = dilate(gimg.reshape(r.height, r.width, 3 * ng), r.coverage, max(2, settings.padding))
                     img = np.zeros((r.height * r.width, 3), np.float32)
                     img[it.texels] = e
                     energy += float((e.mean(axis=1) * it.fine.area[it.texels]).sum())
@@ -300,11 +302,13 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
                 r.layers = {**r.layers, "direct": direct, "indirect": ind}
                 r.irradiance = direct + ind
                 gstats = {}
+                if ng:
+                    img = np.zeros((r.height * r.width, 3 * ng), np.float32)
+                    img[it.texels] = it.group_indirect
+                    gall = dilate(img.reshape(r.height, r.width, 3 * ng), r.coverage, settings.padding)
                 for gi, n in enumerate(gnames):       # each group: its direct share + its bounces
-                    img = np.zeros((r.height * r.width, 3), np.float32)
-                    img[it.texels] = it.group_indirect[gi]
-                    gind = dilate(img.reshape(r.height, r.width, 3), r.coverage, settings.padding)
-                    layer = gind if n == EMISSIVE and emissive else r.layers[f"group.{n}"] + gind
+                    gind = gall[..., 3 * gi:3 * gi + 3]
+                    layer = np.ascontiguousarray(gind) if n == EMISSIVE else r.layers[f"group.{n}"] + gind
                     r.layers[f"group.{n}"] = layer
                     gstats[n] = area_stats(layer, r.coverage, it.fine.area)
                 area = it.fine.area[it.texels].astype(np.float64)
