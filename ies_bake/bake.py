@@ -59,7 +59,8 @@ class InstanceResult:
     coverage : (H, W) float32 in [0, 1], the covered fraction of each texel (not dilated)
     stats : texels_covered, lux_avg (world-area-weighted), lux_min / lux_max, u0, area_m2, lux_mean
             (the plain texel mean), all photopic lux (ies_bake.analysis.stats), samples,
-            invalid_samples, overlap_samples
+            invalid_samples, overlap_samples; with light groups ``groups``: {name: the same
+            figures of that group's layer}
     layers : name -> (H, W, 3) float32 lux, stored in the EXR beside R, G, B as ``<name>.R/G/B``
              (``direct`` and ``indirect`` with bounces; ``group.<name>`` per light group)
     """
