@@ -229,6 +229,20 @@ def test_groups_on_a_cluster_are_refused_cleanly(room):
         bake(str(room), _settings(light_groups="by-node"), progress=False, client=object())
 
 
+
+def test_group_memory_and_viewer_limits_are_checked_before_baking(room):
+    # 10 lightmaps of 256^2: 32 B a texel for the total (20 MiB), 7 groups x 24 B more (105 MiB)
+    with pytest.raises(BakeError, match="7 light groups over 655,360 texels need about 125 MiB"):
+        bake(str(room), _settings(resolution=256, light_groups="by-node", max_lightmap_mb=100), progress=False)
+    bake(str(room), _settings(resolution=256, light_groups="none", max_lightmap_mb=100), progress=False)
+    sc = load_scene(room)
+    # 21 lights on 21 nodes (copies of the 7 at the same places): 21 groups by node
+    sc.lights = [replace(l, name=f"{l.name}_{k}", node=100 + 10 * k + i) for k in range(3) for i, l in enumerate(sc.lights)]
+    with pytest.raises(BakeError, match="the viewer mixes at most 15"):
+        bake(sc, _settings(light_groups="by-node"), progress=False)
+    assert bake(sc, _settings(light_groups="by-node", viewer=False), progress=False).report["light_groups"]
+
+
 def test_cli_light_groups_flag(room, tmp_path, capsys):
     out = tmp_path / "cli"
     assert main(["bake", str(room), "-o", str(out), "--resolution", "16", "--samples", "1", "--no-previews",

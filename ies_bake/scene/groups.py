@@ -93,10 +93,17 @@ class LightGroups:
         return out
 
 
-def check_groups(scene, groups: LightGroups, settings, client) -> None:
+#: Host bytes per texel per group on top of the total's: the raw and the dilated share (float32
+#: RGB each), and with bounces its radiosity map and atlas, its E_k and its running sum.
+GROUP_BYTES_PER_TEXEL, GROUP_BOUNCE_BYTES_PER_TEXEL = 24, 64
+
+
+def check_groups(scene, groups: LightGroups, settings, client, sizes=()) -> None:
     """BakeError before anything is baked when ``groups`` cannot be delivered: on a Dask cluster
-    (its tasks carry the total only), or more groups than the viewer mixes while it is written
-    (one more is counted for ``emissive`` with bounces)."""
+    (its tasks carry the total only), more groups than the viewer mixes while it is written (one
+    more is counted for ``emissive`` with bounces), or lightmaps (``sizes``: (W, H) each) whose
+    group layers with the total's would not fit ``settings.max_lightmap_mb``."""
+    from ..guards import LIGHTMAP_BYTES_PER_TEXEL, MIB
     from ..outputs.viewer import MAX_GROUPS
 
     where = getattr(scene, "path", None)
@@ -107,6 +114,13 @@ def check_groups(scene, groups: LightGroups, settings, client) -> None:
     if settings.viewer and n > MAX_GROUPS:
         raise BakeError(where, "--light-groups", f"{n} light groups{' (with emissive)' if settings.bounces else ''}; "
                         f"the viewer mixes at most {MAX_GROUPS}: pass --no-viewer, or group the lights more coarsely")
+    texels = sum(w * h for w, h in sizes)
+    per = GROUP_BYTES_PER_TEXEL + (GROUP_BOUNCE_BYTES_PER_TEXEL if settings.bounces else 0)
+    need = texels * (LIGHTMAP_BYTES_PER_TEXEL + n * per)
+    if need > settings.max_lightmap_mb * MIB:
+        raise BakeError(where, "--light-groups", f"{n} light groups over {texels:,} texels need about "
+                        f"{need / MIB:,.0f} MiB, over the budget of {settings.max_lightmap_mb} MiB; use fewer "
+                        "groups, lower --resolution / --texel-density or raise --max-lightmap-mb")
 
 
 def _profile_label(doc: dict, light) -> str | None:
