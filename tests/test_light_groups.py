@@ -32,9 +32,45 @@ from ies_bake.scene.groups import group_name, light_groups
 from ies_bake.photometry import isotropic_profile
 
 from bake_helpers import instance, light, scene, unit_uv_quad
-from test_kernels import DEVICES, _scene as _kernel_scene
+from test_kernels import DEVICES
 
 RTOL = 1e-5
+
+
+def _kernel_scene(rng, n_lights: int, k: int):
+    """A pack of coloured isotropic and cosine-power lights and k random samples (scene frame)."""
+    from types import SimpleNamespace
+
+    from ies_bake.device.pack import pack_lights
+    from ies_bake.photometry import make_profile
+
+    v = np.linspace(0, 180, 37)
+    profiles = [isotropic_profile(200.0), make_profile(v, [0.0], [300 * np.maximum(np.cos(np.radians(v)), 0) ** 2])]
+    lights = [SimpleNamespace(position=rng.uniform(-2, 2, 3), world_from_light=np.eye(3),
+                              multiplier=float(rng.uniform(0.2, 3)), color=rng.uniform(0.1, 1, 3),
+                              profile=profiles[i % 2]) for i in range(n_lights)]
+    grids = {id(p): p.to_grid(64) for p in profiles}
+    pack = pack_lights(lights, lambda l: grids[id(l.profile)])
+    pos = rng.uniform(-3, 3, (k, 3)).astype(np.float32)
+    nrm = rng.normal(size=(k, 3))
+    nrm = (nrm / np.linalg.norm(nrm, axis=1)[:, None]).astype(np.float32)
+    return pack, pos, nrm, nrm.copy()
+
+
+def _bounce_tables(rng, n: int, F: int = 40, maps=((8, 6), (5, 9))):
+    """Gather points (n, 3) and a random triangle table / atlas in the layout of kernels/bounce.cl."""
+    pos = rng.uniform(-3, 3, (n, 3)).astype(np.float32)
+    g = rng.normal(size=(n, 3))
+    geo = (g / np.linalg.norm(g, axis=1)[:, None]).astype(np.float32)
+    tri = np.zeros((F, 16), np.float32)
+    tri[:, 0:3], tri[:, 4:7], tri[:, 8:11] = (rng.uniform(-1, 1, (F, 3)) for _ in range(3))
+    uv = rng.uniform(0, 1, (F, 3, 2))
+    tri[:, 3], tri[:, 7] = uv[:, 0, 0], uv[:, 0, 1]
+    tri[:, 11:13], tri[:, 13:15] = uv[:, 1], uv[:, 2]
+    tri_map = (np.arange(F) % len(maps)).astype(np.int32)
+    info = np.array([(sum(w * h for w, h in maps[:i]), W, H, 0) for i, (W, H) in enumerate(maps)], np.int32)
+    atlas = rng.uniform(0, 10, (sum(w * h for w, h in maps), 4)).astype(np.float32)
+    return pos, geo, tri, tri_map, info, atlas
 
 
 @pytest.fixture(scope="module")
@@ -68,6 +104,7 @@ def test_accumulate_groups_matches_twin_and_total_kernel(device):
     ref = np_b.accumulate_groups(start, valid, members, contrib)
     assert got.shape == ref.shape == (3, start.size - 1, 3)
     scale = ref.max()
+    assert scale > 0 and (got[0] > 0).mean() > 0.3          # lit texels, not a trivial zero
     assert np.abs(got - ref).max() <= RTOL * scale
     assert not got[1].any()                                       # an empty group is exactly dark
     total = cl_b.accumulate(start, valid, contrib)[:, :3]
@@ -264,13 +301,11 @@ def test_gather_groups_traces_once_and_looks_up_every_atlas(kind):
     from ies_bake.device.bounce import OpenCLBounce
     from ies_bake.device.runner import Runner
     from ies_bake.indirect.qmc import point_keys, sobol_2d
-    from test_bounce_kernels import _points, _scene_tables
 
     rng = np.random.default_rng(5)
     lk = 5
-    pos, geo = _points(rng, 200)
+    pos, geo, tri, tri_map, info, atlas = _bounce_tables(rng, 200)
     key = point_keys(1, np.arange(200))
-    tri, tri_map, info, atlas = _scene_tables(rng)
     other = rng.uniform(0, 3, atlas.shape).astype(np.float32)
     sob = sobol_2d(1 << (lk - 1))
     backend = OpenCLBounce(Runner("auto"), sob, lk) if kind == "opencl" else bounce_twin.BounceTwin(sob, lk)
