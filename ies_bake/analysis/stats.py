@@ -40,36 +40,51 @@ def triangle_ratios(inst) -> np.ndarray:
     return np.divide(world, uva, out=np.zeros_like(world), where=uva > 0)
 
 
+#: Columns of the clipped polygons' vertex arrays when their signed areas are summed: the triangle's
+#: 3 vertices doubled by each of the 4 clips. Clipping keeps only the vertices that survive (at most
+#: 7 for a triangle and a square), but the sum runs over this fixed width, zero-padded, so its
+#: floating-point grouping (numpy's pairwise sum) never depends on how many survived.
+AREA_SUM_WIDTH = 3 * 2 ** 4
+
+
 def _clip(poly: np.ndarray, count: np.ndarray, axis: int, limit: np.ndarray, keep_below: bool):
     """Sutherland-Hodgman clip of P convex polygons (P, M, 2) with ``count`` (P,) vertices against
-    coordinate ``axis`` <= ``limit`` (P,) (or >= with keep_below False): (P, 2M, 2), counts."""
+    coordinate ``axis`` <= ``limit`` (P,) (or >= with keep_below False): (P, M', 2) with M' the
+    largest vertex count left (unused columns zero), counts (P,)."""
     P, M, _ = poly.shape
     i = np.arange(M)
     nxt = np.where(i[None, :] + 1 < count[:, None], i[None, :] + 1, 0)
     a = poly
-    b = np.take_along_axis(poly, nxt[:, :, None], axis=1)
+    b = poly[np.arange(P)[:, None], nxt]
     sa = a[:, :, axis] - limit[:, None]
     sb = b[:, :, axis] - limit[:, None]
     if not keep_below:
         sa, sb = -sa, -sb
     live = i[None, :] < count[:, None]
     ina, inb = sa <= 0, sb <= 0
+    crossing = ina != inb
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(ina != inb, sa / (sa - sb), 0.0)
-    cross = a + t[:, :, None] * (b - a)
-    out = np.stack([a, cross], axis=2).reshape(P, 2 * M, 2)
-    keep = np.stack([live & ina, live & (ina != inb)], axis=2).reshape(P, 2 * M)
-    order = np.argsort(~keep, axis=1, kind="stable")
-    return np.take_along_axis(out, order[:, :, None], axis=1), keep.sum(axis=1)
+        t = np.where(crossing, sa / (sa - sb), 0.0)
+        cross = a + t[:, :, None] * (b - a)
+    # each vertex if inside, then its edge's crossing if any, in order, compacted to the left
+    keep = np.stack([live & ina, live & crossing], axis=2).reshape(P, 2 * M)
+    counts = keep.sum(axis=1)
+    dest = np.cumsum(keep, axis=1) - 1
+    out = np.zeros((P, max(int(counts.max(initial=0)), 1), 2))
+    rows = np.broadcast_to(np.arange(P)[:, None], keep.shape)
+    out[rows[keep], dest[keep]] = np.stack([a, cross], axis=2).reshape(P, 2 * M, 2)[keep]
+    return out, counts
 
 
 def _polygon_areas(poly: np.ndarray, count: np.ndarray) -> np.ndarray:
-    M = poly.shape[1]
+    P, M, _ = poly.shape
     i = np.arange(M)
     nxt = np.where(i[None, :] + 1 < count[:, None], i[None, :] + 1, 0)
-    b = np.take_along_axis(poly, nxt[:, :, None], axis=1)
+    b = poly[np.arange(P)[:, None], nxt]
     cross = poly[:, :, 0] * b[:, :, 1] - poly[:, :, 1] * b[:, :, 0]
-    return 0.5 * np.abs(np.where(i[None, :] < count[:, None], cross, 0.0).sum(axis=1))
+    terms = np.zeros((P, max(AREA_SUM_WIDTH, M)))
+    terms[:, :M] = np.where(i[None, :] < count[:, None], cross, 0.0)
+    return 0.5 * np.abs(terms.sum(axis=1))
 
 
 def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = None) -> np.ndarray:
@@ -111,13 +126,15 @@ def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = Non
         for e in range(3):
             pa, pb = v[:, e], v[:, (e + 1) % 3]
             ex, ey = pb[:, 0] - pa[:, 0], pb[:, 1] - pa[:, 1]
-            side = []
-            for dx in (0.0, 1.0):
-                for dy in (0.0, 1.0):
-                    side.append(orient * (ex * (row + dy - pa[:, 1]) - ey * (col + dx - pa[:, 0])))
-            side = np.stack(side)
-            inside_all &= (side > 0).all(axis=0)
-            outside_any |= (side <= 0).all(axis=0)
+            ys = [ex * (row + dy - pa[:, 1]) for dy in (0.0, 1.0)]
+            xs = [ey * (col + dx - pa[:, 0]) for dx in (0.0, 1.0)]
+            outside_edge = np.ones(tri.shape[0], bool)
+            for x in xs:
+                for y in ys:
+                    side = orient * (y - x)       # the edge function at one corner of the texel
+                    inside_all &= side > 0
+                    outside_edge &= side <= 0
+            outside_any |= outside_edge
         part = np.where(inside_all, 1.0, 0.0)
         edge = np.flatnonzero(~inside_all & ~outside_any)
         if edge.size:

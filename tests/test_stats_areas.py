@@ -1,0 +1,160 @@
+"""texel_areas (ies_bake.analysis.stats) is bit-identical to the implementation before its
+clipping was compacted (kept below verbatim from commit 1fa45b8 as the reference path: the same
+float operations in the same order, on polygon arrays that doubled in width at every clip), and
+close to an independent per-texel clip done one polygon at a time in plain Python."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ies_bake.analysis.stats import texel_areas, triangle_ratios
+from ies_bake.scene import Instance
+
+
+def _clip_prev(poly: np.ndarray, count: np.ndarray, axis: int, limit: np.ndarray, keep_below: bool):
+    """Sutherland-Hodgman clip of P convex polygons (P, M, 2) with ``count`` (P,) vertices against
+    coordinate ``axis`` <= ``limit`` (P,) (or >= with keep_below False): (P, 2M, 2), counts."""
+    P, M, _ = poly.shape
+    i = np.arange(M)
+    nxt = np.where(i[None, :] + 1 < count[:, None], i[None, :] + 1, 0)
+    a = poly
+    b = np.take_along_axis(poly, nxt[:, :, None], axis=1)
+    sa = a[:, :, axis] - limit[:, None]
+    sb = b[:, :, axis] - limit[:, None]
+    if not keep_below:
+        sa, sb = -sa, -sb
+    live = i[None, :] < count[:, None]
+    ina, inb = sa <= 0, sb <= 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(ina != inb, sa / (sa - sb), 0.0)
+    cross = a + t[:, :, None] * (b - a)
+    out = np.stack([a, cross], axis=2).reshape(P, 2 * M, 2)
+    keep = np.stack([live & ina, live & (ina != inb)], axis=2).reshape(P, 2 * M)
+    order = np.argsort(~keep, axis=1, kind="stable")
+    return np.take_along_axis(out, order[:, :, None], axis=1), keep.sum(axis=1)
+
+
+def _areas_prev(poly: np.ndarray, count: np.ndarray) -> np.ndarray:
+    M = poly.shape[1]
+    i = np.arange(M)
+    nxt = np.where(i[None, :] + 1 < count[:, None], i[None, :] + 1, 0)
+    b = np.take_along_axis(poly, nxt[:, :, None], axis=1)
+    cross = poly[:, :, 0] * b[:, :, 1] - poly[:, :, 1] * b[:, :, 0]
+    return 0.5 * np.abs(np.where(i[None, :] < count[:, None], cross, 0.0).sum(axis=1))
+
+
+def previous_texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = None) -> np.ndarray:
+    """(H, W) float64 world area, m^2, of each texel's part of the instance: every triangle's UV
+    image clipped exactly to each texel square it touches (float64 polygon clipping), times its
+    world / UV area ratio. Texels with ``coverage`` (H, W) 0 (every sample buried, or none) get 0."""
+    n = width * height
+    area = np.zeros(n)
+    uv = np.asarray(inst.uvs, np.float64)[np.asarray(inst.triangles).astype(np.int64)]
+    ratio = triangle_ratios(inst)
+    xy = uv * np.array([width, height], np.float64)         # texel units
+    c0 = np.clip(np.floor(xy[:, :, 0].min(axis=1)), 0, width - 1).astype(np.int64)
+    c1 = np.clip(np.ceil(xy[:, :, 0].max(axis=1)), 1, width).astype(np.int64)
+    r0 = np.clip(np.floor(xy[:, :, 1].min(axis=1)), 0, height - 1).astype(np.int64)
+    r1 = np.clip(np.ceil(xy[:, :, 1].max(axis=1)), 1, height).astype(np.int64)
+    ok = (ratio > 0) & (c1 > c0) & (r1 > r0)
+    tris = np.flatnonzero(ok)
+    per = (c1 - c0)[tris] * (r1 - r0)[tris]
+    ends = np.cumsum(per)
+    a = 0
+    while a < tris.shape[0]:
+        # triangles whose (triangle, texel) pairs fit a chunk of about 2^18
+        base = ends[a - 1] if a else 0
+        b = max(a + 1, int(np.searchsorted(ends, base + (1 << 18), side="right")))
+        t = tris[a:b]
+        cnt = per[a:b]
+        tri = np.repeat(t, cnt)
+        k = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        w = (c1 - c0)[tri]
+        col, row = c0[tri] + k % w, r0[tri] + k // w
+        # Most pairs need no clipping: the texel square lies inside the triangle (all four corners
+        # on the inner side of every edge: the whole texel) or outside one edge (nothing).
+        # Only the rest, along the triangles' edges, are clipped.
+        v = xy[tri]                                              # (p, 3, 2)
+        orient = np.sign((v[:, 1, 0] - v[:, 0, 0]) * (v[:, 2, 1] - v[:, 0, 1])
+                         - (v[:, 1, 1] - v[:, 0, 1]) * (v[:, 2, 0] - v[:, 0, 0]))
+        inside_all = np.ones(tri.shape[0], bool)
+        outside_any = np.zeros(tri.shape[0], bool)
+        for e in range(3):
+            pa, pb = v[:, e], v[:, (e + 1) % 3]
+            ex, ey = pb[:, 0] - pa[:, 0], pb[:, 1] - pa[:, 1]
+            side = []
+            for dx in (0.0, 1.0):
+                for dy in (0.0, 1.0):
+                    side.append(orient * (ex * (row + dy - pa[:, 1]) - ey * (col + dx - pa[:, 0])))
+            side = np.stack(side)
+            inside_all &= (side > 0).all(axis=0)
+            outside_any |= (side <= 0).all(axis=0)
+        part = np.where(inside_all, 1.0, 0.0)
+        edge = np.flatnonzero(~inside_all & ~outside_any)
+        if edge.size:
+            poly = v[edge].copy()
+            count = np.full(edge.size, 3)
+            ce, re = col[edge].astype(np.float64), row[edge].astype(np.float64)
+            for axis, lim, below in ((0, ce + 1.0, True), (0, ce, False), (1, re + 1.0, True), (1, re, False)):
+                poly, count = _clip_prev(poly, count, axis, lim, below)
+            part[edge] = _areas_prev(poly, count)
+        area += np.bincount(row * width + col, part / n * ratio[tri], n)      # UV units^2 x m^2 per UV unit^2
+        a = b
+    if coverage is not None:
+        area[np.asarray(coverage).reshape(n) <= 0] = 0.0
+    return area.reshape(height, width)
+
+
+def _instance(rng, n_tri, snap=None):
+    P = rng.normal(size=(3 * n_tri, 3)).astype(np.float32)
+    uv = rng.uniform(0.0, 1.0, size=(3 * n_tri, 2))
+    if snap is not None:         # vertices exactly on texel corners and edges
+        uv = np.round(uv * snap) / snap
+    tri = np.arange(3 * n_tri).reshape(n_tri, 3)
+    return Instance("m", 0, 0, np.eye(4), P, P, uv.astype(np.float32), tri)
+
+
+@pytest.mark.parametrize("seed,size,snap", [(1, (7, 5), None), (2, (64, 33), None), (3, (16, 16), 16),
+                                            (4, (40, 24), 8), (5, (300, 200), None)])
+def test_texel_areas_bit_identical_to_the_previous_path(seed, size, snap):
+    rng = np.random.default_rng(seed)
+    inst = _instance(rng, 40, snap)
+    W, H = size
+    cov = (rng.uniform(size=(H, W)) > 0.2).astype(np.float32)
+    for c in (None, cov):
+        new, ref = texel_areas(inst, W, H, c), previous_texel_areas(inst, W, H, c)
+        assert new.dtype == ref.dtype and np.array_equal(new.view(np.int64), ref.view(np.int64))
+
+
+def _clip_one(poly, axis, limit, keep_below):
+    out = []
+    for j, a in enumerate(poly):
+        b = poly[(j + 1) % len(poly)]
+        sa, sb = a[axis] - limit, b[axis] - limit
+        if not keep_below:
+            sa, sb = -sa, -sb
+        if sa <= 0:
+            out.append(a)
+        if (sa <= 0) != (sb <= 0):
+            t = sa / (sa - sb)
+            out.append((a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])))
+    return out
+
+
+def test_texel_areas_match_a_polygon_at_a_time_clip():
+    rng = np.random.default_rng(11)
+    inst = _instance(rng, 6)
+    W, H = 9, 7
+    xy = np.asarray(inst.uvs, np.float64)[inst.triangles] * [W, H]
+    ratio = triangle_ratios(inst)
+    want = np.zeros((H, W))
+    for t in range(xy.shape[0]):
+        for r in range(H):
+            for c in range(W):
+                poly = [tuple(p) for p in xy[t]]
+                for axis, lim, below in ((0, c + 1.0, True), (0, c, False), (1, r + 1.0, True), (1, r, False)):
+                    poly = _clip_one(poly, axis, lim, below) if poly else poly
+                if len(poly) >= 3:
+                    s = sum(p[0] * q[1] - p[1] * q[0] for p, q in zip(poly, poly[1:] + poly[:1]))
+                    want[r, c] += 0.5 * abs(s) / (W * H) * ratio[t]
+    np.testing.assert_allclose(texel_areas(inst, W, H), want, rtol=1e-12, atol=1e-15)
