@@ -47,44 +47,97 @@ def triangle_ratios(inst) -> np.ndarray:
 AREA_SUM_WIDTH = 3 * 2 ** 4
 
 
-def _clip(poly: np.ndarray, count: np.ndarray, axis: int, limit: np.ndarray, keep_below: bool):
-    """Sutherland-Hodgman clip of P convex polygons (P, M, 2) with ``count`` (P,) vertices against
-    coordinate ``axis`` <= ``limit`` (P,) (or >= with keep_below False): (P, M', 2) with M' the
-    largest vertex count left (unused columns zero), counts (P,)."""
-    P, M, _ = poly.shape
-    i = np.arange(M)
-    nxt = np.where(i[None, :] + 1 < count[:, None], i[None, :] + 1, 0)
-    a = poly
-    b = poly[np.arange(P)[:, None], nxt]
-    sa = a[:, :, axis] - limit[:, None]
-    sb = b[:, :, axis] - limit[:, None]
+def _next(a: np.ndarray, wrap: np.ndarray) -> np.ndarray:
+    """(M, P) values of each polygon's next vertex: row j + 1, or row 0 where ``wrap``."""
+    b = np.empty_like(a)
+    b[:-1] = a[1:]
+    b[-1] = a[0]
+    return np.where(wrap, a[0], b)
+
+
+def _clip(xs: np.ndarray, ys: np.ndarray, count: np.ndarray, axis: int, limit: np.ndarray, keep_below: bool):
+    """Sutherland-Hodgman clip of P convex polygons, vertex j of polygon p at (xs[j, p], ys[j, p])
+    ((M, P) each, ``count`` (P,) vertices), against coordinate ``axis`` <= ``limit`` (P,) (or >=
+    with keep_below False): (M', P) xs, ys with M' the largest vertex count left (unused rows
+    zero), counts (P,)."""
+    M, P = xs.shape
+    s = (xs if axis == 0 else ys) - limit
     if not keep_below:
-        sa, sb = -sa, -sb
-    live = i[None, :] < count[:, None]
-    ina, inb = sa <= 0, sb <= 0
-    crossing = ina != inb
+        s = -s
+    j = np.arange(M)[:, None]
+    wrap = j + 1 >= count
+    sb = _next(s, wrap)
+    live = j < count
+    ina = s <= 0
+    crossing = ina != (sb <= 0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(crossing, sa / (sa - sb), 0.0)
-        cross = a + t[:, :, None] * (b - a)
-    # each vertex if inside, then its edge's crossing if any, in order, compacted to the left
-    keep = np.stack([live & ina, live & crossing], axis=2).reshape(P, 2 * M)
-    counts = keep.sum(axis=1)
-    dest = np.cumsum(keep, axis=1) - 1
-    out = np.zeros((P, max(int(counts.max(initial=0)), 1), 2))
-    rows = np.broadcast_to(np.arange(P)[:, None], keep.shape)
-    out[rows[keep], dest[keep]] = np.stack([a, cross], axis=2).reshape(P, 2 * M, 2)[keep]
-    return out, counts
+        t = np.where(crossing, s / (s - sb), 0.0)
+        cx = xs + t * (_next(xs, wrap) - xs)
+        cy = ys + t * (_next(ys, wrap) - ys)
+    # each vertex if inside, then its edge's crossing if any, in order, compacted to the top
+    keep = np.stack([live & ina, live & crossing], axis=1).reshape(2 * M, P)
+    counts = keep.sum(axis=0)
+    dest = np.cumsum(keep, axis=0)[keep] - 1
+    col = np.broadcast_to(np.arange(P), keep.shape)[keep]
+    rows = max(int(counts.max(initial=0)), 1)
+    out_x, out_y = np.zeros((rows, P)), np.zeros((rows, P))
+    out_x[dest, col] = np.stack([xs, cx], axis=1).reshape(2 * M, P)[keep]
+    out_y[dest, col] = np.stack([ys, cy], axis=1).reshape(2 * M, P)[keep]
+    return out_x, out_y, counts
 
 
-def _polygon_areas(poly: np.ndarray, count: np.ndarray) -> np.ndarray:
-    P, M, _ = poly.shape
-    i = np.arange(M)
-    nxt = np.where(i[None, :] + 1 < count[:, None], i[None, :] + 1, 0)
-    b = poly[np.arange(P)[:, None], nxt]
-    cross = poly[:, :, 0] * b[:, :, 1] - poly[:, :, 1] * b[:, :, 0]
+def _polygon_areas(xs: np.ndarray, ys: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """(P,) areas of the polygons of :func:`_clip`'s layout."""
+    M, P = xs.shape
+    j = np.arange(M)[:, None]
+    wrap = j + 1 >= count
+    cross = xs * _next(ys, wrap) - ys * _next(xs, wrap)
     terms = np.zeros((P, max(AREA_SUM_WIDTH, M)))
-    terms[:, :M] = np.where(i[None, :] < count[:, None], cross, 0.0)
+    terms[:, :M] = np.where(j < count, cross, 0.0).T
     return 0.5 * np.abs(terms.sum(axis=1))
+
+
+#: Bits of :func:`_corner_codes`: edge e's function > 0 at the corner (bit e), <= 0 (bit 3 + e).
+_INSIDE_ALL = 0b000111
+_OUTSIDE_ANY = 0b111000
+
+
+def _grid(t, r0, c0, rows, cols):
+    """The points of a ``rows`` x ``cols`` grid ((m,) int64 each, from (r0, c0)) of each triangle of
+    ``t`` (T,), row by row, triangle after triangle: (triangle, row) of each grid row (the "row
+    entries"), then (row entry, column) of each point."""
+    rr = rows[t]
+    tri_r = np.repeat(t, rr)
+    row = r0[tri_r] + np.arange(tri_r.shape[0]) - np.repeat(np.cumsum(rr) - rr, rr)
+    w = cols[tri_r]
+    entry = np.repeat(np.arange(tri_r.shape[0]), w)
+    col = c0[np.repeat(tri_r, w)] + np.arange(entry.shape[0]) - np.repeat(np.cumsum(w) - w, w)
+    return tri_r, row, entry, col
+
+
+def _corner_codes(t, xy, orient, c0, r0, rows, cols) -> np.ndarray:
+    """For triangles ``t`` (T,), every corner (X, Y) of their texel boxes (``rows`` x ``cols`` (m,)
+    corners from (c0, r0)), row by row, triangle after triangle: uint8 codes, bit e set where the
+    triangle's edge e has orient * (ex (Y - ay) - ey (X - ax)) > 0, bit 3 + e where it is <= 0
+    (neither for NaN). The arithmetic is the per-texel test's (integer corners, float64); each
+    product depends on one coordinate only, so it is formed once per grid row or column."""
+    tri_r, Y, entry, X = _grid(t, r0, c0, rows, cols)
+    tri = tri_r[entry]
+    cc = cols[t]
+    tri_c = np.repeat(t, cc)
+    Xc = c0[tri_c] + np.arange(tri_c.shape[0]) - np.repeat(np.cumsum(cc) - cc, cc)
+    col_entry = np.repeat(np.cumsum(cc) - cc, rows[t])[entry] + (X - c0[tri])
+    o = orient[tri]
+    code = np.zeros(tri.shape[0], np.uint8)
+    for e in range(3):
+        pa, pb = xy[:, e], xy[:, (e + 1) % 3]
+        ex, ey = pb[:, 0] - pa[:, 0], pb[:, 1] - pa[:, 1]
+        y_term = ex[tri_r] * (Y + 0.0 - pa[tri_r, 1])         # per grid row
+        x_term = ey[tri_c] * (Xc + 0.0 - pa[tri_c, 0])        # per grid column
+        side = o * (y_term[entry] - x_term[col_entry])
+        code |= (side > 0).astype(np.uint8) << e
+        code |= (side <= 0).astype(np.uint8) << (3 + e)
+    return code
 
 
 def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = None) -> np.ndarray:
@@ -104,6 +157,9 @@ def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = Non
     tris = np.flatnonzero(ok)
     per = (c1 - c0)[tris] * (r1 - r0)[tris]
     ends = np.cumsum(per)
+    corners = (c1 - c0 + 1) * (r1 - r0 + 1)
+    orient = np.sign((xy[:, 1, 0] - xy[:, 0, 0]) * (xy[:, 2, 1] - xy[:, 0, 1])
+                     - (xy[:, 1, 1] - xy[:, 0, 1]) * (xy[:, 2, 0] - xy[:, 0, 0]))
     a = 0
     while a < tris.shape[0]:
         # triangles whose (triangle, texel) pairs fit a chunk of about 2^18
@@ -111,39 +167,28 @@ def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = Non
         b = max(a + 1, int(np.searchsorted(ends, base + (1 << 18), side="right")))
         t = tris[a:b]
         cnt = per[a:b]
-        tri = np.repeat(t, cnt)
-        k = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        w = (c1 - c0)[tri]
-        col, row = c0[tri] + k % w, r0[tri] + k // w
+        tri_r, row, entry, col = _grid(t, r0, c0, r1 - r0, c1 - c0)
+        tri, row = tri_r[entry], row[entry]
         # Most pairs need no clipping: the texel square lies inside the triangle (all four corners
         # on the inner side of every edge: the whole texel) or outside one edge (nothing).
-        # Only the rest, along the triangles' edges, are clipped.
-        v = xy[tri]                                              # (p, 3, 2)
-        orient = np.sign((v[:, 1, 0] - v[:, 0, 0]) * (v[:, 2, 1] - v[:, 0, 1])
-                         - (v[:, 1, 1] - v[:, 0, 1]) * (v[:, 2, 0] - v[:, 0, 0]))
-        inside_all = np.ones(tri.shape[0], bool)
-        outside_any = np.zeros(tri.shape[0], bool)
-        for e in range(3):
-            pa, pb = v[:, e], v[:, (e + 1) % 3]
-            ex, ey = pb[:, 0] - pa[:, 0], pb[:, 1] - pa[:, 1]
-            ys = [ex * (row + dy - pa[:, 1]) for dy in (0.0, 1.0)]
-            xs = [ey * (col + dx - pa[:, 0]) for dx in (0.0, 1.0)]
-            outside_edge = np.ones(tri.shape[0], bool)
-            for x in xs:
-                for y in ys:
-                    side = orient * (y - x)       # the edge function at one corner of the texel
-                    inside_all &= side > 0
-                    outside_edge &= side <= 0
-            outside_any |= outside_edge
+        # Only the rest, along the triangles' edges, are clipped. Neighbouring texels share
+        # corners, so the edge functions are evaluated once per corner of each triangle's box.
+        code = _corner_codes(t, xy, orient, c0, r0, r1 - r0 + 1, c1 - c0 + 1)
+        stride = (c1 - c0 + 1)[tri]
+        first = np.repeat(np.cumsum(corners[t]) - corners[t], cnt) + (row - r0[tri]) * stride + (col - c0[tri])
+        both = code[first] & code[first + 1] & code[first + stride] & code[first + stride + 1]
+        inside_all = (both & _INSIDE_ALL) == _INSIDE_ALL
+        outside_any = (both & _OUTSIDE_ANY) != 0
         part = np.where(inside_all, 1.0, 0.0)
         edge = np.flatnonzero(~inside_all & ~outside_any)
         if edge.size:
-            poly = v[edge].copy()
+            v = xy[tri[edge]]                                     # (e, 3, 2)
+            xs, ys = v[:, :, 0].T.copy(), v[:, :, 1].T.copy()
             count = np.full(edge.size, 3)
             ce, re = col[edge].astype(np.float64), row[edge].astype(np.float64)
             for axis, lim, below in ((0, ce + 1.0, True), (0, ce, False), (1, re + 1.0, True), (1, re, False)):
-                poly, count = _clip(poly, count, axis, lim, below)
-            part[edge] = _polygon_areas(poly, count)
+                xs, ys, count = _clip(xs, ys, count, axis, lim, below)
+            part[edge] = _polygon_areas(xs, ys, count)
         area += np.bincount(row * width + col, part / n * ratio[tri], n)      # UV units^2 x m^2 per UV unit^2
         a = b
     if coverage is not None:
