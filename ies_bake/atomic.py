@@ -10,7 +10,6 @@ rename). Whole output folders are made atomic one level up, by :mod:`ies_bake.ou
 from __future__ import annotations
 
 import os
-import secrets
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -18,7 +17,7 @@ from pathlib import Path
 def _create(folder: Path, name: str) -> Path:
     """Create a new empty file ``.<name>.<random>.tmp`` in ``folder`` (mode 0666 & ~umask)."""
     while True:
-        tmp = folder / f".{name}.{secrets.token_hex(4)}.tmp"
+        tmp = folder / f".{name}.{os.urandom(4).hex()}.tmp"
         try:
             fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
         except FileExistsError:

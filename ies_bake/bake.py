@@ -35,7 +35,6 @@ from .device.pack import pack_lights
 from .device.runner import pooled_runner
 from .analysis.grids import bake_grids
 from .analysis.stats import surface_stats
-from .indirect import gather_indirect
 from .layout import bands, lightmap_size, tiles
 from .errors import BakeError
 from .guards import MIB, LIGHTMAP_BYTES_PER_TEXEL, LoadLimits
@@ -396,6 +395,8 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
                 exits.callback(remote.close)
         indirect = None
         if settings.bounces > 0:       # bounced light on top of the finished direct maps
+            from .indirect import gather_indirect
+
             indirect = gather_indirect(scene, results, settings, vis, runner, None, stages,
                                        remote=remote if cluster is not None else None)
             if on_lightmap is not None:

@@ -251,7 +251,10 @@ class _Visibility:
         self.face_normals = face_normals(p, self.indices)
         self._face_normals32 = self.face_normals.astype(np.float32)
         # largest scene-frame coordinate magnitude: the error bound of points whose triangle is unknown
-        self.magnitude = float(np.abs(p[np.unique(self.indices)]).max()) if self.n_triangles else 0.0
+        # (a mask, not np.unique: unique sorts, and imports numpy.ma)
+        used = np.zeros(p.shape[0], bool)
+        used[self.indices.reshape(-1)] = True
+        self.magnitude = float(np.abs(p[used]).max()) if self.n_triangles else 0.0
         if threads is None:
             threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
         self.threads = max(1, int(threads or 1))

@@ -75,3 +75,32 @@ def test_bake_without_previews_loads_only_what_it_uses(tmp_path):
     assert (out / "report.json").is_file()
     assert {"numpy", "pyopencl", "embreex", "OpenEXR"} <= mods
     assert not {"matplotlib", "tqdm", "xatlas", "trimesh", "PIL"} & mods
+
+
+def _full_modules_after(code: str) -> set[str]:
+    """Every module name in sys.modules of a fresh interpreter after running ``code``."""
+    probe = code + "\nimport sys, json\nprint('MODULES ' + json.dumps(sorted(sys.modules)))\n"
+    proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("MODULES ")][-1]
+    return set(json.loads(line[len("MODULES "):]))
+
+
+def test_default_bake_skips_the_server_the_bounces_and_the_uv_generator(tmp_path):
+    """A CLI bake with the default outputs (previews, viewer page, report.html) and no bounces:
+    the viewer's server (http.server, webbrowser), the bounce gathers, the UV generator and the
+    HMAC machinery behind ``secrets`` are never imported."""
+    from ies_bake.demo import build_demo_scene
+
+    scene = build_demo_scene(tmp_path / "demo.glb")
+    out = tmp_path / "out"
+    code = ("import ies_bake.cli\n"
+            f"rc = ies_bake.cli.main(['bake', {str(scene)!r}, '-o', {str(out)!r}, '--resolution', '16',"
+            " '--samples', '1'])\n"
+            "assert rc == 0, rc\n")
+    mods = _full_modules_after(code)
+    assert (out / "index.html").is_file() and (out / "report.html").is_file()
+    assert {"ies_bake.outputs.viewer", "ies_bake.outputs.preview", "PIL"} <= mods
+    unused = {"http.server", "webbrowser", "secrets", "hmac", "ies_bake.indirect", "ies_bake.indirect.gather",
+              "ies_bake.scene.uvgen", "ies_bake.outputs.serve", "xatlas"}
+    assert not unused & mods, sorted(unused & mods)

@@ -17,7 +17,7 @@ import pytest
 
 import ies_bake
 from ies_bake.errors import BakeError
-from ies_bake.outputs import viewer
+from ies_bake.outputs import serve, viewer
 from ies_bake.outputs.viewer import (ASSETS, THREE_VERSION, lux_scale, start_server, view_main,
                                      write_viewer)
 
@@ -253,11 +253,11 @@ def test_serve_opens_the_browser_unless_told_not_to(tmp_path, monkeypatch, capsy
     out = tmp_path / "out"
     write_viewer(out, _fake_bake(out))
     opened = []
-    monkeypatch.setattr(viewer.webbrowser, "open", lambda u: opened.append(u))
+    monkeypatch.setattr(serve.webbrowser, "open", lambda u: opened.append(u))
 
     def interrupted(self, poll_interval=0.5):
         raise KeyboardInterrupt
-    monkeypatch.setattr(viewer._Server, "serve_forever", interrupted)
+    monkeypatch.setattr(serve.ViewerServer, "serve_forever", interrupted)
     assert view_main(out, 0, False) == 0
     text = capsys.readouterr().out
     url = re.search(r"(http://127\.0\.0\.1:\d+/)", text).group(1)

@@ -41,7 +41,6 @@ import ctypes
 import json
 import os
 from pathlib import Path
-import secrets
 import shutil
 import sys
 import time
@@ -174,7 +173,7 @@ class OutputFolder:
         recover(self.out)
         self.out.parent.mkdir(parents=True, exist_ok=True)
         while True:
-            staging = self.out.parent / f"{self.out.name}.tmp-{secrets.token_hex(4)}"
+            staging = self.out.parent / f"{self.out.name}.tmp-{os.urandom(4).hex()}"
             try:
                 staging.mkdir()
                 break
@@ -235,7 +234,7 @@ class OutputFolder:
             checkpoint("swapped")
             old = staging
         else:
-            old = parent / f"{out.name}.old-{secrets.token_hex(4)}"
+            old = parent / f"{out.name}.old-{os.urandom(4).hex()}"
             os.rename(out, old)
             atomic.fsync_path(parent, directory=True)
             checkpoint("aside")

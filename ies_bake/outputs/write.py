@@ -128,6 +128,7 @@ class LightmapWriter:
         # instance names are unique and file-safe (scene.model.safe_name); write_outputs renames
         # the files should they collide with another output
         names = (f"{r.name}.exr", f"{r.name}.png", f"{r.name}.lux.png")
+        _exr_threads(self.settings.threads or os.cpu_count() or 1)     # as write_outputs does
         try:
             te, tp = _write_instance(self.spill, names, r, self.settings, info)
         except OSError as e:      # name the file the user will look for, not the spill folder's

@@ -43,7 +43,6 @@ from .gltf_read import resolve_uri_path
 from .lights import light_rotation
 from .model import Instance, Light, Scene, UniqueNames, safe_name
 from .nodes import quaternion_matrix
-from .uvgen import generate_lightmap_uvs
 
 GLTF_SUFFIXES = (".gltf", ".glb")
 MESH_SUFFIXES = (".obj", ".ply", ".stl", ".off", ".dae", ".3mf")
@@ -234,6 +233,8 @@ def load_mesh_scene(path, lights_path, *, allow_external: bool = False) -> Scene
             uv = None
         nrm = np.asarray(mesh.vertex_normals, np.float64) if _has_file_normals(mesh) else None
         if uv is None:                      # chart the welded mesh: split vertices would make one chart each
+            from .uvgen import generate_lightmap_uvs     # only for meshes without UVs
+
             part = generate_lightmap_uvs([(pos.astype(np.float32), tri.astype(np.uint32))])[0]
             vm = part.vmapping.astype(np.int64)
             pos, tri, uvs = pos[vm], part.triangles.astype(np.int64), part.uvs.astype(np.float32)
