@@ -96,3 +96,45 @@ def test_rejects_bad_shapes():
         dilate(np.zeros((4, 4, 3), np.float32), np.zeros((4, 5), np.float32), 1)
     with pytest.raises(ValueError):
         dilate(np.zeros((4, 4, 3), np.float32), np.zeros((4, 4), np.float32), -1)
+
+
+def _dilate_by_loops(img, cov, padding):
+    """The documented rule, one texel at a time: each pass, every empty texel with a filled
+    8-neighbour takes the float64 mean of those neighbours' float32 values (in the order
+    (dr, dc) = (-1, -1), (-1, 0), ..., (1, 1)), written after the whole pass has read."""
+    H, W, C = img.shape
+    val = np.where((cov > 0)[..., None], img, 0).astype(np.float32)
+    mask = cov > 0
+    if not mask.any():
+        return val
+    for _ in range(padding):
+        new = []
+        for r in range(H):
+            for c in range(W):
+                if mask[r, c]:
+                    continue
+                acc, n = np.zeros(C), 0.0
+                for dr in (-1, 0, 1):
+                    for dc in (-1, 0, 1):
+                        rr, cc = r + dr, c + dc
+                        if (dr, dc) != (0, 0) and 0 <= rr < H and 0 <= cc < W and mask[rr, cc]:
+                            acc += val[rr, cc]
+                            n += 1.0
+                if n:
+                    new.append((r, c, (acc / n).astype(np.float32)))
+        for r, c, v in new:
+            val[r, c] = v
+            mask[r, c] = True
+    return val
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_dilation_is_bit_identical_to_the_rule_texel_by_texel(seed):
+    rng = np.random.default_rng(seed)
+    H, W = (int(x) for x in rng.integers(3, 24, 2))
+    C = int(rng.integers(1, 4))
+    img = rng.normal(size=(H, W, C)).astype(np.float32)
+    cov = np.where(rng.uniform(size=(H, W)) < rng.uniform(0.05, 0.6), rng.uniform(0.1, 1, (H, W)), 0).astype(np.float32)
+    padding = int(rng.integers(1, 5))
+    got = dilate(img, cov, padding)
+    assert np.array_equal(got.view(np.uint32), _dilate_by_loops(img, cov, padding).view(np.uint32))

@@ -29,16 +29,19 @@ def dilate(image: np.ndarray, coverage: np.ndarray, padding: int) -> np.ndarray:
         raise ValueError(f"padding must be >= 0, got {padding}")
     H, W, C = img.shape
     filled = cov > 0
-    out = np.zeros((H, W, C), dtype=np.float32)
-    out[filled] = img[filled]
     if padding == 0 or filled.all() or not filled.any():
+        out = np.zeros((H, W, C), dtype=np.float32)
+        np.copyto(out, img, where=filled[..., None], casting="unsafe")
         return out
 
-    # Work on a 1-texel zero border so neighbour reads never need bounds checks.
+    # Work on a 1-texel zero border so neighbour reads never need bounds checks, and on flat
+    # indices (a neighbour is a fixed offset away).
     val = np.zeros((H + 2, W + 2, C), dtype=np.float32)
-    val[1:-1, 1:-1] = out
+    np.copyto(val[1:-1, 1:-1], img, where=filled[..., None], casting="unsafe")
     mask = np.zeros((H + 2, W + 2), dtype=bool)
     mask[1:-1, 1:-1] = filled
+    flat_val, flat_mask = val.reshape(-1, C), mask.reshape(-1)
+    steps = [dr * (W + 2) + dc for dr, dc in _OFFSETS]
     for _ in range(padding):
         # Frontier: empty texels with a filled 8-neighbour (one boolean pass over the image);
         # only those are averaged, so the cost follows the gutter, not the image.
@@ -46,16 +49,16 @@ def dilate(image: np.ndarray, coverage: np.ndarray, padding: int) -> np.ndarray:
         for dr, dc in _OFFSETS:
             grown[1:-1, 1:-1] |= mask[1 + dr:H + 1 + dr, 1 + dc:W + 1 + dc]
         grown[1:-1, 1:-1] &= ~mask[1:-1, 1:-1]
-        r, c = np.nonzero(grown)
-        if r.size == 0:
+        at = np.flatnonzero(grown)
+        if at.size == 0:
             break
-        acc = np.zeros((r.size, C), dtype=np.float64)
-        cnt = np.zeros(r.size, dtype=np.float64)
-        for dr, dc in _OFFSETS:
-            m = mask[r + dr, c + dc]
-            acc += val[r + dr, c + dc] * m[:, None]
+        acc = np.zeros((at.size, C), dtype=np.float64)
+        cnt = np.zeros(at.size, dtype=np.float64)
+        for step in steps:
+            m = flat_mask[at + step]
+            acc += flat_val[at + step] * m[:, None]
             cnt += m
         # Written after all reads: a pass only sees the previous pass's texels.
-        val[r, c] = (acc / cnt[:, None]).astype(np.float32)
-        mask[r, c] = True
+        flat_val[at] = (acc / cnt[:, None]).astype(np.float32)
+        flat_mask[at] = True
     return val[1:-1, 1:-1].copy()
