@@ -198,6 +198,10 @@ def test_process_split(run):
     # the parts are the wall time: "other" is what is left of it
     assert close(sum(sp.values()), p["wall_seconds"], rel=1e-9)
     assert sp["interpreter"] > 0 and sp["load"] > 0 and sp["bake"] > 0 and sp["write"] > 0
+    # the EXR and previews the CLI streamed during the bake count as writing, not baking
+    assert p["write_streamed_during_bake_seconds"] > 0
+    assert close(sp["write"], p["stages"]["write"] + p["write_streamed_during_bake_seconds"])
+    assert p["bytecode_files"] > 0          # the timed processes imported ies_bake from bytecode
     assert 0 < sp["imports_before_bake"] <= p["imports_seconds"]
     assert close(p["imports_seconds"], p["imports_total_seconds"] - p["imports_bare_interpreter_seconds"])
     assert close(sum(p["imports_by_package"].values()), p["imports_total_seconds"], rel=1e-9)

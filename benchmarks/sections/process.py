@@ -6,15 +6,22 @@ process at a time, and where that process's wall time goes.
 ``room.gltf`` is the 8-light room of ``scenes.PROCESS_ROOM`` written with GltfBuilder (profiles
 embedded). The kernel caches are warm the way a user's are after the documented first run: one
 untimed ``ies-bake demo`` (which fills PoCL's cache and keeps the program binary) and one untimed
-bake of the room, both in folders of this run. Then each timed repeat is a new process; the split:
+bake of the room, both in folders of this run. So is Python's bytecode: an installed ies_bake has
+its ``.pyc`` files (pip compiles them), but a checkout run with ``PYTHONDONTWRITEBYTECODE`` set
+compiles every ies_bake module from source in every process (~0.1-0.3 s here), so the children
+write and read bytecode under a ``PYTHONPYCACHEPREFIX`` of this run (see BYTECODE). Then each timed
+repeat is a new process; the split:
 
 - ``interpreter``: a bare ``python -c pass`` (start-up and exit), median of the same repeats;
 - ``imports_before_bake``: ``-X importtime`` of one extra bake process, minus that of ``python -c
   pass``: the imports that finish before ``bake()`` is called (see BAKE_ANCHOR); importtime's own
   overhead inflates it by a few per cent;
-- ``load``, ``bake`` (= report ``total`` - ``load``) and ``write``: report.json ``seconds`` of the
-  timed runs (medians; ``stages`` holds every stage); the modules a stage imports lazily (pyopencl
-  and embreex in the bake, OpenEXR and the preview code in the write) are in its time;
+- ``load``, ``bake`` and ``write``: report.json ``seconds`` of the timed runs (medians; ``stages``
+  holds every stage): ``bake`` = ``total`` - ``load`` - the files the CLI's streaming writer wrote
+  while the bake ran (``write_seconds.streamed_during_bake``: each lightmap's EXR and previews as
+  soon as it is finished), ``write`` = ``seconds.write`` (the rest: baked glTF, viewer, report.json,
+  moving the streamed files in) + those streamed seconds; the modules a stage imports lazily
+  (pyopencl and embreex in the bake, OpenEXR and the preview code in the write) are in its time;
 - ``other``: the wall time left (argument parsing, thread and OpenCL teardown, exit).
 
 ``imports_seconds`` (the issue's imports budget) is every import of the process beyond a bare
@@ -47,7 +54,8 @@ TARGETS = {
                              "`ies-bake bake room.gltf --resolution 1024 --samples 1` wall time, new process, warm "
                              "kernel caches, previews and baked glTF included (10x Cycles' 4.43 s)"),
     "room_imports_seconds": ("<", 0.1, "imports of that process beyond a bare interpreter's (-X importtime)"),
-    "room_write_seconds": ("<", 0.1, "its output writing: EXR, previews, baked glTF, report (report.json write)"),
+    "room_write_seconds": ("<", 0.1, "its output writing: EXR and previews (streamed while the bake runs), baked "
+                                     "glTF, viewer, report (report.json seconds.write + streamed_during_bake)"),
 }
 SUMMARY_ROWS = [
     ("room_process_seconds", "room `ies-bake bake`, whole process", " s"),
@@ -67,6 +75,9 @@ _IMPORT_LINE = re.compile(r"import time:\s+(\d+)\s+\|\s+(\d+)\s+\|(\s*)(\S+)")
 #: finish up to it happen before the bake; later ones inside a stage (pyopencl, embreex in the
 #: bake, OpenEXR and the preview code in the write), so their time is in that stage's seconds.
 BAKE_ANCHOR = "ies_bake.outputs.write"
+#: Environment of the timed children: bytecode kept under the run's own folder (``{work}``), as an
+#: installed package keeps it; PYTHONDONTWRITEBYTECODE is removed (the untimed warm-ups write it).
+BYTECODE = {"PYTHONPYCACHEPREFIX": "{work}/pycache"}
 #: Packages under this many seconds of imports are summed as "other".
 SMALL_IMPORT_S = 0.002
 
@@ -117,7 +128,9 @@ def _timed_bakes(work: Path, env: dict, scene: Path, resolution: int, repeats: i
         out = work / f"{tag}_{i}"
         wall, _ = _run(cli_command(*bake_args(scene, out, resolution, *extra)), env, work)
         rep = json.loads((out / "report.json").read_text())
+        streamed = rep.get("write_seconds", {}).get("streamed_during_bake", {})
         runs.append({"wall_seconds": wall, "seconds": rep["seconds"], "pairs": rep["pairs"],
+                     "streamed_write_seconds": float(sum(streamed.values())),
                      "rays": rep["rays"], "device": rep["device"].get("program", rep["device"].get("backend"))})
     return runs
 
@@ -126,6 +139,8 @@ def bench_process(mode, log) -> dict:
     with tempfile.TemporaryDirectory(prefix="ies_bake_process_") as tmp:
         work = Path(tmp)
         env = child_env(str(work / "pocl"), str(work / "programs"))
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        env.update({k: v.format(work=work) for k, v in BYTECODE.items()})
         (work / "pocl").mkdir()
         room = work / "room.gltf"
         written = scenes.write_room_gltf(room)
@@ -141,6 +156,7 @@ def bench_process(mode, log) -> dict:
         imp = import_profile(proc.stderr)
         _, proc0 = _run([sys.executable, "-X", "importtime", "-c", "pass"], env, work)
         imp_bare = import_profile(proc0.stderr)["total"]
+        bytecode_files = sum(1 for _ in (work / "pycache").rglob("*.pyc"))
         log(f"       room {mode.process_resolution}^2: {median(r['wall_seconds'] for r in runs):.3f} s per process")
         small = room                               # the same room at a small lightmap size
         n = max(1, mode.process_repeats // 2)
@@ -155,8 +171,9 @@ def bench_process(mode, log) -> dict:
     imports = max(imp["total"] - imp_bare, 0.0)
     imports_before = max(imp["before_bake"] - imp_bare, 0.0)
     load = stages.get("load", 0.0)
-    bake = stages.get("total", 0.0) - load
-    write = stages.get("write", 0.0)
+    streamed = median(r["streamed_write_seconds"] for r in runs)
+    bake = stages.get("total", 0.0) - load - streamed
+    write = stages.get("write", 0.0) + streamed
     np_wall, cl_wall = median(r["wall_seconds"] for r in numpy_runs), median(r["wall_seconds"] for r in cl_runs)
     np_bake = median(r["seconds"]["total"] for r in numpy_runs)
     cl_bake = median(r["seconds"]["total"] for r in cl_runs)
@@ -171,6 +188,8 @@ def bench_process(mode, log) -> dict:
         # those two figures; "imports" counts every import, wherever it ran
         "split": {"interpreter": interp, "imports_before_bake": imports_before, "load": load, "bake": bake,
                   "write": write, "other": wall - interp - imports_before - load - bake - write},
+        "write_streamed_during_bake_seconds": streamed,
+        "bytecode_files": bytecode_files,        # .pyc the children read (written by the warm-ups)
         "imports_seconds": imports,
         "imports_inside_stages_seconds": imports - imports_before,
         "interpreter_seconds_repeats": bare,
