@@ -99,7 +99,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import re
 from importlib import resources
 from pathlib import Path
