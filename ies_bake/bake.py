@@ -35,7 +35,6 @@ from .device.pack import pack_lights
 from .device.runner import pooled_runner
 from .analysis.grids import bake_grids
 from .analysis.stats import area_stats, texel_areas
-from .indirect import gather_indirect
 from .layout import bands, lightmap_size, tiles
 from .errors import BakeError
 from .guards import MIB, LIGHTMAP_BYTES_PER_TEXEL, LoadLimits
@@ -419,6 +418,8 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
                 exits.callback(remote.close)
         indirect = None
         if settings.bounces > 0:       # bounced light on top of the finished direct maps
+            from .indirect import gather_indirect
+
             indirect = gather_indirect(scene, results, settings, vis, runner, None, stages,
                                        remote=remote if cluster is not None else None,
                                        groups=groups.names if groups is not None else ())
