@@ -33,7 +33,7 @@ from .device import make_backend
 from .device.limits import PAIR_BUDGET, RAY_BATCH
 from .device.pack import pack_lights
 from .device.runner import pooled_runner
-from .analysis.grids import bake_grids
+from .analysis.grids import GridGather, bake_grids, grid_specs
 from .analysis.stats import surface_stats
 from .indirect import gather_indirect
 from .layout import bands, lightmap_size, tiles
@@ -300,7 +300,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
             there and drops the arrays, so memory holds one finished lightmap, not all of them.
     client : a ``distributed.Client``: the direct pass runs as tasks on its cluster
             (:mod:`ies_bake.distributed`), bit-identical to the local bake; so do the bounces' gathers, one
-            pass a bounce (the maps between them are made here).
+            pass a bounce (the maps between them are made here), and the calculation grids' points.
 
     Returns a :class:`BakeResult`; nothing is written (see :func:`write_outputs`).
     """
@@ -328,10 +328,10 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
     # ExitStack, not try/finally: the exception reaches pooled_runner, which then discards the
     # runner instead of pooling it. Callbacks run last-registered first, so the backend hands its
     # mappings back before the runner is released, and the helper is stopped last.
-    # on a cluster the workers trace and light the direct pass: the BVH and the device are
-    # needed here only for the bounces and the calculation grids
-    wants_grids = settings.work_plane is not None or settings.grids is not None
-    local = client is None or settings.bounces > 0 or wants_grids
+    # on a cluster the workers trace and light the direct pass and the calculation grids: the
+    # BVH and the device are needed here only for the bounces
+    local = client is None or settings.bounces > 0
+    specs = grid_specs(scene, settings)     # a bad grids.json fails before the bake, not after
     with ExitStack() as exits:
         exits.callback(_stop_helper, helper, vis_state)
         if (settings.shadows or settings.inside_rays > 0) and local:
@@ -394,14 +394,16 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
             remote = cluster.pop("remote", None)        # the bounces' gathers run on the cluster too
             if remote is not None:
                 exits.callback(remote.close)
-        indirect = None
-        if settings.bounces > 0:       # bounced light on top of the finished direct maps
+        indirect = gathered = None
+        if settings.bounces > 0:       # bounced light on top of the finished direct maps, and at grid points
+            gathered = GridGather(scene, specs) if specs else None
             indirect = gather_indirect(scene, results, settings, vis, runner, None, stages,
-                                       remote=remote if cluster is not None else None)
+                                       remote=remote if cluster is not None else None, points=gathered)
             if on_lightmap is not None:
                 run.on_lightmap = on_lightmap
                 results = [_handed_on(run, r) for r in results]
-        grids = bake_grids(scene, settings, vis, backend, stages)     # calculation grids: direct light at points
+        grids = bake_grids(scene, settings, vis, backend, stages, specs=specs, gathered=gathered,
+                           direct=remote.evaluate if remote is not None else None)
         kernel_times, reused = {}, False
         if runner is not None:     # read before the runner goes back to the pool
             kernel_times = {"build": runner.times.build_seconds, **runner.times.kernel_seconds}
@@ -412,8 +414,6 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
     if indirect is not None:
         report.update(indirect)
     report["grids"] = [g.entry() for g in grids]
-    if grids and settings.bounces > 0:
-        report["warnings"].append("calculation grids hold direct light only: bounced light is not gathered at grid points")
     if cluster is not None:
         report["distributed"] = cluster
     return BakeResult(scene, settings, results, report, grids)

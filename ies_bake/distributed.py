@@ -4,7 +4,8 @@ the local bake.
     client: scene --scatter(broadcast)--> every worker, once
             (instance, r0, r1) bands (layout.band_jobs) grouped into tasks of about equal samples
     worker: per scene (keyed by the scattered scene's key): EmbreeVisibility, OpenCL runner and
-            backend, profile grids, triangle magnitudes, built once and reused by every task;
+            backend, profile grids, triangle magnitudes, built once and reused by every task
+            (the BVH on a helper thread while the program is built and the first band rasterised);
             per task: each band rasterised and baked by bake.bake_band (the local code path) into
             a Lightmap holding only the band's rows
     client: parts merged by (instance, rows) into each instance's lightmap, then finished (dilate,
@@ -20,6 +21,11 @@ the previous bounce's maps (indirect.gather, as locally) and broadcasts it; each
 are split into spans run as :func:`gather_span` tasks by the same batch code
 (indirect.gather.gather_points_into), whose points' records do not depend on their batch, and
 joined in point order.
+
+Calculation grids: their points are split into spans run as :func:`grid_span` tasks
+(analysis.grids.evaluate, the local code; a point's value does not depend on its span) and joined
+in point order; with bounces each bounce also gathers the grid points (analysis.grids.GridGather)
+through the same gather spans as the texels.
 
 dask is imported only here, and this module only when a client, ``--workers`` or ``--scheduler``
 is used.
@@ -42,6 +48,7 @@ import dask
 import distributed
 import numpy as np
 
+from .analysis.grids import evaluate, wanted as wants_grids
 from .bake import Lightmap, TileRun, bake_band, finish_lightmap, tile_limit
 from .device import make_backend, pack_lights
 from .errors import BakeError, IesBakeError
@@ -71,31 +78,52 @@ class _WorkerScene:
     def __init__(self, scene, settings):
         self.scene, self.settings = scene, settings
         self.lock = threading.Lock()       # a worker with several threads runs one task at a time
-        self.vis = (EmbreeVisibility(scene, threads=settings.threads)
-                    if settings.shadows or settings.inside_rays > 0 or settings.bounces > 0 else None)
-        grids: dict[int, object] = {}
+        # builds the BVH while this thread resamples the profiles, builds the OpenCL program and
+        # rasterises the first band (as the local bake overlaps them), then rasterises each
+        # task's next band while its current one is lit and traced (as layout.bands)
+        self.helper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ies_bake-worker-raster")
+        self.vis = None
+        self.vis_job = (self.helper.submit(EmbreeVisibility, scene, threads=settings.threads)
+                        if settings.shadows or settings.inside_rays > 0 or settings.bounces > 0 else None)
+        try:
+            grids: dict[int, object] = {}
 
-        def grid_for(light):
-            if id(light.profile) not in grids:
-                grids[id(light.profile)] = light.profile.to_grid(settings.profile_resolution)
-            return grids[id(light.profile)]
+            def grid_for(light):
+                if id(light.profile) not in grids:
+                    grids[id(light.profile)] = light.profile.to_grid(settings.profile_resolution)
+                return grids[id(light.profile)]
 
-        pack = pack_lights(scene.lights, grid_for)
-        runner = None
-        if settings.device != "numpy":
-            from .device.runner import Runner
+            pack = pack_lights(scene.lights, grid_for)
+            runner = None
+            if settings.device != "numpy":
+                from .device.runner import Runner
 
-            runner = Runner(settings.device)
-        self.runner = runner
-        self.backend = make_backend(pack, settings.device, runner=runner)
+                runner = Runner(settings.device)
+            self.runner = runner
+            self.backend = make_backend(pack, settings.device, runner=runner)
+        except BaseException:
+            self._drop_vis()
+            raise
         self.bounce = None              # the gathers' backend, on the first bounce task
         self.atlas_key = None           # the radiosity atlas it holds
-        self.run = TileRun(settings, self.backend, self.vis, float(settings.shadow_bias or 0.0), pack.count,
+        self.run = TileRun(settings, self.backend, None, float(settings.shadow_bias or 0.0), pack.count,
                            tile_limit(settings, pack.count), Stages(), None)
         self.magnitudes: dict[int, np.ndarray] = {}
         self.raster: tuple | None = None    # (instance index, Rasterizer) of the last instance
-        # rasterises a task's next band while its current one is lit and traced (as layout.bands)
-        self.helper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ies_bake-worker-raster")
+
+    def visibility(self):
+        """The scene's EmbreeVisibility (None when nothing is traced), waiting for its build."""
+        if self.vis_job is not None:
+            self.vis = self.run.vis = self.vis_job.result()
+            self.vis_job = None
+        return self.vis
+
+    def _drop_vis(self) -> None:
+        """A failed set-up: the helper stops, and a BVH still being built is closed when done."""
+        job, self.vis_job = self.vis_job, None
+        if job is not None and not job.cancel():
+            job.add_done_callback(lambda j: j.exception() is None and j.result().close())
+        self.helper.shutdown(wait=False, cancel_futures=True)
 
     def rasterizer(self, i: int, W: int, H: int) -> Rasterizer:
         if self.raster is None or self.raster[0] != i:
@@ -114,7 +142,7 @@ class _WorkerScene:
             lk = check_rays(self.settings.indirect_rays)
             self.lk = lk
             self.bounce = bounce_backend(self.runner, sobol_2d((1 << lk) // 2), lk)
-            self.tables = triangle_tables(self.scene, self.vis)
+            self.tables = triangle_tables(self.scene, self.visibility())
         if self.atlas_key != atlas_key:
             self.bounce.set_scene(*self.tables, info)
             self.bounce.set_atlas(atlas)
@@ -124,6 +152,7 @@ class _WorkerScene:
         return out
 
     def close(self) -> None:
+        self.visibility()
         self.helper.shutdown(wait=True)
         if self.bounce is not None:
             self.bounce.close()
@@ -164,9 +193,11 @@ def bake_span(scene, settings, token: str, sizes: list, span: list) -> dict:
             i, r0, r1 = span[j]
             return ws.rasterizer(i, *sizes[i]).rows(r0, r1)
 
+        first = rasterise(0) if span else None      # while the helper may still build the BVH
+        ws.visibility()
         ahead = None
         for j, (i, r0, r1) in enumerate(span):
-            tex = rasterise(j) if ahead is None else ahead.result()
+            tex = first if j == 0 else ahead.result()
             ahead = ws.helper.submit(rasterise, j + 1) if j + 1 < len(span) else None
             lm = ws.lightmap(i, *sizes[i], r0, r1)
             bake_band(run, tex, lm)
@@ -184,6 +215,16 @@ def gather_span(scene, settings, token: str, atlas_key: str, info, atlas, pos, g
     ws = _worker_scene(token, scene, settings)
     with ws.lock:
         out = ws.gather(atlas_key, info, atlas, pos, geo, keys, bounce, eps)
+    return {"out": out, "worker": _address(), "seconds": time.perf_counter() - t0, "bytes": int(out.nbytes)}
+
+
+def grid_span(scene, settings, token: str, points, normals) -> dict:
+    """The task of a calculation grid: (n, 3) float32 direct lux at ``points`` (n, 3) float64
+    world metres facing ``normals``, by analysis.grids.evaluate on this worker's BVH and device."""
+    t0 = time.perf_counter()
+    ws = _worker_scene(token, scene, settings)
+    with ws.lock:
+        out = evaluate(scene, settings, ws.visibility(), ws.backend, points, normals)
     return {"out": out, "worker": _address(), "seconds": time.perf_counter() - t0, "bytes": int(out.nbytes)}
 
 
@@ -284,22 +325,27 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
     finally:
         if index:                        # an error: the tasks still queued are of no use
             client.cancel([f for f in futures if f.key in index])
-        if not (done and settings.bounces > 0):
+        if not (done and (settings.bounces > 0 or wants_grids(settings))):
             client.cancel([scene_f])
     report = {"workers": dict(sorted(workers.items())), "tasks": len(tasks),
               "bytes_per_task": result_bytes / max(len(tasks), 1), "task_arg_bytes": arg_bytes, "scene_bytes": scene_bytes,
               "backend": _Device(device or {"backend": settings.device})}
-    if settings.bounces > 0:             # the bounces reuse the scene on the workers, then drop it
+    if settings.bounces > 0 or wants_grids(settings):   # bounces and grids reuse the scene on the workers
         report["remote"] = RemoteGather(client, scene_f, settings, report)
     return results, report
 
 
 class RemoteGather:
     """indirect.gather_indirect's ``remote``: each bounce's atlas broadcast once, each gather's
-    points split into spans run as :func:`gather_span` tasks and joined in point order."""
+    points split into spans run as :func:`gather_span` tasks and joined in point order; and
+    analysis.grids.bake_grids' ``direct``: grid points split the same way into :func:`grid_span`
+    tasks."""
 
     #: Points a gather task holds at least (smaller gathers are one task).
     MIN_POINTS = 4096
+    #: Grid points a grid task holds at least: a point costs a few microseconds a light, so even
+    #: small grids are split (into at most TASKS_PER_WORKER tasks a worker)
+    MIN_GRID_POINTS = 64
 
     def __init__(self, client, scene_f, settings, report: dict):
         self.client, self.scene_f, self.settings, self.report = client, scene_f, settings, report
@@ -315,14 +361,28 @@ class RemoteGather:
             self.client.cancel([old])
 
     def gather(self, pos, geo, keys, bounce: int, eps: float) -> np.ndarray:
-        n = pos.shape[0]
-        workers = max(1, len(self.client.scheduler_info().get("workers", {})))
-        parts = max(1, min(-(-n // self.MIN_POINTS), TASKS_PER_WORKER * workers))
-        cuts = [n * j // parts for j in range(parts + 1)]
         key = self.atlas_f.key
-        futures = [self.client.submit(gather_span, self.scene_f, self.settings, self.scene_f.key, key, self.info,
-                                      self.atlas_f, pos[a:b], geo[a:b], keys[a:b], bounce, float(eps), pure=False)
-                   for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+        outs = self._spans(pos.shape[0], self.MIN_POINTS, lambda a, b: (
+            gather_span, self.scene_f, self.settings, self.scene_f.key, key, self.info, self.atlas_f,
+            pos[a:b], geo[a:b], keys[a:b], bounce, float(eps)))
+        self.report["bounce_tasks"] += len(outs)
+        return np.concatenate(outs) if outs else np.empty((0, 8), np.float32)
+
+    def evaluate(self, points, normals) -> np.ndarray:
+        """(n, 3) float32 direct lux at grid points (analysis.grids.evaluate, on the workers)."""
+        points, normals = np.ascontiguousarray(points, np.float64), np.ascontiguousarray(normals, np.float64)
+        outs = self._spans(points.shape[0], self.MIN_GRID_POINTS, lambda a, b: (
+            grid_span, self.scene_f, self.settings, self.scene_f.key, points[a:b], normals[a:b]))
+        self.report["grid_tasks"] = self.report.get("grid_tasks", 0) + len(outs)
+        return np.concatenate(outs) if outs else np.zeros((0, 3), np.float32)
+
+    def _spans(self, n: int, least: int, task) -> list:
+        """``task(a, b)`` -> (function, *args) for spans [a, b) of n points, at least ``least``
+        points each, at most TASKS_PER_WORKER a worker; their "out" arrays in point order."""
+        workers = max(1, len(self.client.scheduler_info().get("workers", {})))
+        parts = max(1, min(-(-n // least), TASKS_PER_WORKER * workers))
+        cuts = [n * j // parts for j in range(parts + 1)]
+        futures = [self.client.submit(*task(a, b), pure=False) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
         try:
             outs = [_result(f) for f in futures]          # in point order, whatever finished first
         finally:
@@ -333,8 +393,7 @@ class RemoteGather:
             w["tasks"] += 1
             w["seconds"] += r["seconds"]
             w["bytes"] += r["bytes"]
-        self.report["bounce_tasks"] += len(outs)
-        return np.concatenate([r["out"] for r in outs]) if outs else np.empty((0, 8), np.float32)
+        return [r["out"] for r in outs]
 
     def close(self) -> None:
         self.client.cancel([f for f in (self.scene_f, self.atlas_f) if f is not None])

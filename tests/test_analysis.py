@@ -202,12 +202,17 @@ def test_texel_areas_sum_to_the_world_area_of_a_tilted_irregular_mesh():
         assert a.sum() == pytest.approx(world, rel=1e-9)
 
 
-def test_grids_with_bounces_are_direct_light_and_say_so():
+def test_grids_over_an_open_floor_get_no_bounced_light():
+    # nothing above an open floor: every upward gather ray misses, so with bounces the grid's
+    # indirect is exactly zero and its total equals the direct-only grid bit for bit
     I, lpos = 200.0, np.array([0.0, 1.2, 0.0])
     sc = scene([_floor()], [light(isotropic_profile(I), lpos)])
     direct = bake(sc, _settings(work_plane=0.0, grid_spacing=0.5))
     bounced = bake(sc, _settings(work_plane=0.0, grid_spacing=0.5, bounces=1, indirect_rays=16))
-    assert np.array_equal(direct.grids[0].rgb, bounced.grids[0].rgb)
-    assert bounced.report["grids"][0]["light"] == "direct"
-    assert any("grids hold direct light only" in w for w in bounced.report["warnings"])
-    assert not any("grids" in w for w in direct.report["warnings"])
+    g = bounced.grids[0]
+    assert np.array_equal(direct.grids[0].rgb, g.rgb) and np.array_equal(g.direct, g.rgb)
+    assert not g.indirect.any()
+    entry = bounced.report["grids"][0]
+    assert entry["light"] == "direct+indirect" and entry["lux_avg_indirect"] == 0.0
+    assert direct.report["grids"][0]["light"] == "direct" and direct.grids[0].indirect is None
+    assert not any("grids" in w for w in bounced.report["warnings"] + direct.report["warnings"])

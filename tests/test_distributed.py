@@ -229,14 +229,20 @@ def test_workers_without_the_package_are_named():
         check_workers(FakeClient({"tcp://a:1": "0.0.1"}))
 
 
-def test_calculation_grids_on_a_cluster_equal_the_local_grids(demo):
-    # the direct maps come from the workers, the grid points are lit on the client with its own
-    # BVH and device: both must give the local bake's numbers exactly
+@pytest.mark.parametrize("bounces", [[], BOUNCE], ids=["direct", "bounces"])
+def test_calculation_grids_on_a_cluster_equal_the_local_grids(demo, bounces):
+    # the grid points are split into tasks lit (and, with bounces, gathered) on the workers:
+    # their files must equal the local bake's byte for byte
     root = demo["root"]
-    grid = ["--work-plane", "0.8", "--grid-spacing", "0.5"]
-    local = _bake(demo["scene"], root / "grid_local", *grid)
-    dist = _bake(demo["scene"], root / "grid_w2", "--workers", 2, *grid)
-    _assert_same_exrs(root / "grid_local", root / "grid_w2")
+    tag = "bounce" if bounces else "direct"
+    grid = ["--work-plane", "0.8", "--grid-spacing", "0.25", *bounces]
+    local = _bake(demo["scene"], root / f"grid_local_{tag}", *grid)
+    dist = _bake(demo["scene"], root / f"grid_w2_{tag}", "--workers", 2, *grid)
+    _assert_same_exrs(root / f"grid_local_{tag}", root / f"grid_w2_{tag}")
+    assert dist["distributed"]["grid_tasks"] > 1          # 357 points in several tasks
     assert local["grids"] and [g["lux_avg"] for g in dist["grids"]] == [g["lux_avg"] for g in local["grids"]]
-    a = (root / "grid_local" / "grids" / "work_plane.csv").read_text()
-    assert a == (root / "grid_w2" / "grids" / "work_plane.csv").read_text() and a.count("\n") > 4
+    assert local["grids"][0]["light"] == ("direct+indirect" if bounces else "direct")
+    for suffix in (".csv", ".exr"):
+        a = (root / f"grid_local_{tag}" / "grids" / f"work_plane{suffix}").read_bytes()
+        assert a == (root / f"grid_w2_{tag}" / "grids" / f"work_plane{suffix}").read_bytes()
+    assert a and (root / f"grid_local_{tag}" / "grids" / "work_plane.csv").read_text().count("\n") > 4

@@ -12,6 +12,7 @@ import numpy as np
 
 from .. import __version__
 from .isolux import isolux_png
+from .stats import illuminance
 
 GRIDS_DIR = "grids"
 REPORT_HTML = "report.html"
@@ -19,16 +20,22 @@ REPORT_HTML = "report.html"
 
 def grid_csv(grid) -> bytes:
     """``x,y,z,lux``: one line per point, row by row (v), then column (u); world metres and
-    photopic lux, shortest round-trip decimals."""
+    photopic lux, shortest round-trip decimals. With bounces ``x,y,z,lux,lux_direct,lux_indirect``:
+    lux the total, then its direct and bounced parts."""
     pts = grid.points.reshape(-1, 3)
-    lux = grid.lux.reshape(-1)
-    lines = ["x,y,z,lux"] + [f"{p[0]!r},{p[1]!r},{p[2]!r},{e!r}" for p, e in
-                             zip(pts.tolist(), lux.tolist())]
+    cols = [grid.lux.reshape(-1)]
+    head = "x,y,z,lux"
+    if grid.indirect is not None:
+        cols += [illuminance(grid.direct).reshape(-1), illuminance(grid.indirect).reshape(-1)]
+        head += ",lux_direct,lux_indirect"
+    lines = [head] + [",".join(repr(x) for x in (*p, *e)) for p, e in
+                      zip(pts.tolist(), np.stack(cols, axis=1).tolist())]
     return ("\n".join(lines) + "\n").encode("ascii")
 
 
 def grid_exr(grid, half: bool = False) -> bytes:
-    """The grid as an EXR image (rows along v, columns along u): R, G, B lux per channel."""
+    """The grid as an EXR image (rows along v, columns along u): R, G, B lux per channel; with
+    bounces also layers ``direct`` and ``indirect`` (as the lightmaps' EXRs)."""
     from ..outputs.exr import write_exr
 
     s = grid.spec
@@ -37,7 +44,9 @@ def grid_exr(grid, half: bool = False) -> bytes:
         write_exr(path, np.ascontiguousarray(grid.rgb, np.float32), None, half=half, attributes={
             "units": "lux (lm/m^2) per channel at the grid points", "version": __version__, "grid": s.name,
             "origin_m": list(s.origin), "u": list(s.u), "v": list(s.v), "normal": list(s.normal),
-            "spacing_m": list(s.spacing)})
+            "spacing_m": list(s.spacing)}, layers=None if grid.indirect is None else {
+                "direct": np.ascontiguousarray(grid.direct, np.float32),
+                "indirect": np.ascontiguousarray(grid.indirect, np.float32)})
         return path.read_bytes()
 
 

@@ -23,8 +23,16 @@ no buried-sample test (a virtual surface may lie inside furniture on purpose: it
 shadowed, as a light meter there would be). Ray origins are offset by each point's floating-point
 error bound (visibility.position_error with the larger of the point's and the scene's coordinate
 magnitude: the point may lie on any triangle) or ``--shadow-bias``.
-Bounced light does not reach grid points yet: with ``--bounces`` the grids are direct light only,
-and report.json says so (``grids[].light`` = ``"direct"``).
+
+Bounced light (``--bounces N``): every grid point is gathered like a texel, at every bounce k,
+with the same cosine-weighted QMC gather over the hemisphere of its normal against bounce k's
+radiosity atlas (indirect.gather: B_{k-1} = rho E_{k-1}, plus pi L_e at k = 1), so it sees N
+bounces as a texel does; its rays are keyed by (:data:`GRID_KEY` + grid index, point index).
+A grid then holds direct + indirect (``rgb``, ``lux``) and each part (``direct``, ``indirect``);
+report.json ``grids[].light`` says ``"direct"`` or ``"direct+indirect"``.
+
+On a Dask cluster the points are split into chunks run as tasks (ies_bake.distributed) by the
+same :func:`evaluate` and gather code: a point's value does not depend on its chunk.
 """
 from __future__ import annotations
 
@@ -37,9 +45,12 @@ import numpy as np
 
 from ..device.limits import PAIR_BUDGET, RAY_BATCH
 from ..errors import BakeError
+from ..indirect.qmc import point_keys
 from .stats import illuminance
 
 WORK_PLANE = "work_plane"
+#: gather-key ids of grid points: GRID_KEY + grid index (instances use 2 i and 2 i + 1)
+GRID_KEY = 0x47520000
 #: points of one grid at most (a 2000 x 2000 m floor at 1 m): bounds memory, catches unit slips
 MAX_POINTS = 4_000_000
 _NAME = re.compile(r"^[A-Za-z0-9_-][A-Za-z0-9_.-]{0,63}$")
@@ -68,22 +79,72 @@ class GridSpec:
 
 @dataclass
 class Grid:
-    """A grid's result. rgb : (rows, cols, 3) float32 lux per channel; lux : (rows, cols) float64
-    photopic lux (stats.illuminance); points : (rows, cols, 3) float64 world metres."""
+    """A grid's result. rgb : (rows, cols, 3) float32 lux per channel (direct + indirect with
+    bounces); lux : (rows, cols) float64 photopic lux of rgb (stats.illuminance); points :
+    (rows, cols, 3) float64 world metres. With bounces, direct / indirect : (rows, cols, 3)
+    float32 lux per channel, the two parts of rgb, and indirect_error_rms_rel the RMS standard
+    error of the gathered indirect (from the two half-estimates) over its mean; else None."""
 
     spec: GridSpec
     rgb: np.ndarray
     lux: np.ndarray
     points: np.ndarray
+    direct: np.ndarray | None = None
+    indirect: np.ndarray | None = None
+    indirect_error_rms_rel: float | None = None
 
     def entry(self) -> dict:
-        """report.json ``grids[]`` entry: U0 = Emin / Eavg, Ud = Emin / Emax (0 when dark)."""
+        """report.json ``grids[]`` entry: U0 = Emin / Eavg, Ud = Emin / Emax (0 when dark); with
+        bounces also ``lux_avg_direct``, ``lux_avg_indirect`` and ``indirect_error_rms_rel``."""
         s, e = self.spec, self.lux
         avg, lo, hi = float(e.mean()), float(e.min()), float(e.max())
-        return {"name": s.name, "origin": list(s.origin), "u": list(s.u), "v": list(s.v),
-                "normal": list(s.normal), "spacing": list(s.spacing), "rows": s.rows, "cols": s.cols,
-                "lux_avg": avg, "lux_min": lo, "lux_max": hi,
-                "u0": lo / avg if avg > 0 else 0.0, "ud": lo / hi if hi > 0 else 0.0, "light": "direct"}
+        out = {"name": s.name, "origin": list(s.origin), "u": list(s.u), "v": list(s.v),
+               "normal": list(s.normal), "spacing": list(s.spacing), "rows": s.rows, "cols": s.cols,
+               "lux_avg": avg, "lux_min": lo, "lux_max": hi,
+               "u0": lo / avg if avg > 0 else 0.0, "ud": lo / hi if hi > 0 else 0.0,
+               "light": "direct" if self.indirect is None else "direct+indirect"}
+        if self.indirect is not None:
+            out.update(lux_avg_direct=float(illuminance(self.direct).mean()),
+                       lux_avg_indirect=float(illuminance(self.indirect).mean()),
+                       indirect_error_rms_rel=self.indirect_error_rms_rel)
+        return out
+
+
+class GridGather:
+    """Every grid's points as gather points of the bounces (indirect.gather_indirect's
+    ``points``): pos (n, 3) float32 scene frame metres, geo (n, 3) float32 unit normals, keys
+    (n,) uint32, the grids' points one after the other in row-major order. :meth:`add` sums each
+    bounce's records: indirect (n, 3) float64 lux, var (n,) float64 lux^2 (squared standard error)."""
+
+    def __init__(self, scene, specs: list):
+        origin = np.asarray(getattr(scene, "origin", np.zeros(3)), np.float64)
+        pts = [s.points().reshape(-1, 3) for s in specs]
+        self.sizes = [p.shape[0] for p in pts]
+        n = sum(self.sizes)
+        self.pos = (np.concatenate(pts) - origin).astype(np.float32) if pts else np.zeros((0, 3), np.float32)
+        self.geo = (np.concatenate([np.broadcast_to(np.asarray(s.normal, np.float32), p.shape)
+                                    for s, p in zip(specs, pts)]) if pts else np.zeros((0, 3), np.float32))
+        self.keys = (np.concatenate([point_keys(GRID_KEY + g, np.arange(m)) for g, m in enumerate(self.sizes)])
+                     if pts else np.zeros(0, np.uint32))
+        self.indirect = np.zeros((n, 3))
+        self.var = np.zeros(n)
+
+    def add(self, records: np.ndarray) -> None:
+        """One bounce's (n, 8) gather records (indirect.gather): E in 0:3, half-differences in 4:7."""
+        self.indirect += records[:, :3]
+        self.var += (records[:, 4:7].astype(np.float64) ** 2).mean(axis=1)
+
+    def parts(self):
+        """Per grid: (indirect (m, 3) float64 lux, var (m,))."""
+        a = 0
+        for m in self.sizes:
+            yield self.indirect[a:a + m], self.var[a:a + m]
+            a += m
+
+
+def wanted(settings) -> bool:
+    """Whether the settings ask for any calculation grid."""
+    return settings.work_plane is not None or settings.grids is not None
 
 
 def _unit(x, path, where, what) -> tuple:
@@ -266,13 +327,32 @@ def evaluate(scene, settings, vis, backend, points: np.ndarray, normals: np.ndar
     return out
 
 
-def bake_grids(scene, settings, vis, backend, stages=None) -> list[Grid]:
-    """Every grid of :func:`grid_specs`, evaluated (:func:`evaluate`); [] when none is asked for."""
+def bake_grids(scene, settings, vis, backend, stages=None, *, specs=None, direct=None,
+               gathered: GridGather | None = None) -> list[Grid]:
+    """Every grid of ``specs`` (default :func:`grid_specs`), evaluated; [] when none is asked for.
+
+    direct : ``callable(points, normals) -> (n, 3) float32 lux`` in place of :func:`evaluate`
+             with ``vis`` and ``backend`` (a cluster's tasks, ies_bake.distributed);
+    gathered : the grids' :class:`GridGather` after the bounces: each grid gets its indirect."""
+    if specs is None:
+        specs = grid_specs(scene, settings)
+    if direct is None:
+        def direct(points, normals):
+            return evaluate(scene, settings, vis, backend, points, normals, stages)
+    parts = gathered.parts() if gathered is not None else None
     grids = []
-    for spec in grid_specs(scene, settings):
+    for spec in specs:
         pts = spec.points()
         flat = pts.reshape(-1, 3)
         nrm = np.broadcast_to(np.asarray(spec.normal, np.float64), flat.shape)
-        rgb = evaluate(scene, settings, vis, backend, flat, nrm, stages).reshape(spec.rows, spec.cols, 3)
-        grids.append(Grid(spec, rgb, illuminance(rgb), pts))
+        rgb = direct(flat, nrm).reshape(spec.rows, spec.cols, 3)
+        if parts is None:
+            grids.append(Grid(spec, rgb, illuminance(rgb), pts))
+            continue
+        e, var = next(parts)
+        ind = e.astype(np.float32).reshape(spec.rows, spec.cols, 3)
+        mean = float(e.mean())
+        err = float(np.sqrt(var.mean()) / mean) if mean > 0 else 0.0
+        total = rgb + ind
+        grids.append(Grid(spec, total, illuminance(total), pts, rgb, ind, err))
     return grids

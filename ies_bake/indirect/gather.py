@@ -129,7 +129,7 @@ def gather_offset(vis, shadow_bias: float | None) -> float:
 
 
 def gather_indirect(scene, results, settings, vis, runner, eps: float | None, stages, *, surface_maps=None,
-                    remote=None) -> dict:
+                    remote=None, points=None) -> dict:
     """Add ``settings.bounces`` bounces to the direct ``results`` (list of InstanceResult, in
     scene order) in place: ``irradiance`` becomes the total, ``layers`` gets ``direct`` and
     ``indirect`` (lux), ``stats`` the total's lux figures plus ``indirect_share`` (indirect over
@@ -141,7 +141,10 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
     :func:`gather_offset`. remote : None, or an object whose ``set_atlas(info, atlas)`` takes each
     bounce's radiosity atlas and ``gather(pos, geo, keys, bounce, eps)`` returns the (n, 8) records
     of :meth:`gather` for those points, computed elsewhere by the same code (ies_bake.distributed:
-    one pass over the cluster a bounce)."""
+    one pass over the cluster a bounce). points : None, or extra gather points gathered at every
+    bounce against the same atlas as the texels (calculation grids: analysis.grids.GridGather):
+    ``pos``, ``geo``, ``keys`` as :meth:`gather` takes them, and ``add(records)`` called with each
+    bounce's (n, 8) records."""
     surface_maps = surface_maps or materials.surface_maps
     lk = check_rays(settings.indirect_rays)
     K = 1 << lk
@@ -201,6 +204,8 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
                 del atlas
             with stages("gather"):
                 coarse = [run(it.pts.pos, it.pts.geo, point_keys(2 * i, it.pts.pix), k) for i, it in enumerate(insts)]
+                if points is not None and points.pos.shape[0]:
+                    points.add(run(points.pos, points.geo, points.keys, k))
             energy = 0.0
             with stages("upsample"):
                 for i, (r, it) in enumerate(zip(results, insts)):
