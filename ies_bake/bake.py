@@ -34,7 +34,7 @@ from .device.limits import PAIR_BUDGET, RAY_BATCH
 from .device.pack import pack_lights
 from .device.runner import pooled_runner
 from .analysis.grids import GridGather, bake_grids, grid_specs
-from .analysis.stats import surface_stats
+from .analysis.stats import area_stats, surface_stats
 from .indirect import gather_indirect
 from .layout import bands, lightmap_size, tiles
 from .errors import BakeError
@@ -135,7 +135,9 @@ class Lightmap:
         self.cov = np.zeros((r1 - r0) * W, np.float32)
         self.counts = {"samples": 0, "invalid": 0, "overlap": 0}
 
-    def finish(self, run: TileRun) -> InstanceResult:
+    def finish(self, run: TileRun, areas=None) -> InstanceResult:
+        """Dilated and with its statistics; ``areas`` : the instance's (H, W) texel_areas when
+        computed elsewhere (ies_bake.distributed), the same weights surface_stats computes."""
         np.clip(self.cov, 0.0, 1.0, out=self.cov)
         img = self.img.reshape(self.H, self.W, 3)
         cov = self.cov.reshape(self.H, self.W)
@@ -144,7 +146,7 @@ class Lightmap:
             out = dilate(img, cov, run.settings.padding)
         c = self.counts
         with run.stages("stats"):
-            stats = surface_stats(self.inst, img, cov)
+            stats = surface_stats(self.inst, img, cov) if areas is None else area_stats(img, cov, areas)
         stats.update(samples=c["samples"], invalid_samples=c["invalid"], overlap_samples=c["overlap"])
         run.totals["samples"] += c["samples"]
         run.totals["invalid_samples"] += c["invalid"]
@@ -169,9 +171,10 @@ def bake_band(run: TileRun, tex, lm: Lightmap) -> None:
         _bake_tile(run, tex, a, b, starts, lm)
 
 
-def finish_lightmap(run: TileRun, lm: Lightmap) -> InstanceResult:
-    """``lm`` finished (dilated, stats) and handed on (see bake's ``on_lightmap``)."""
-    return _handed_on(run, lm.finish(run))
+def finish_lightmap(run: TileRun, lm: Lightmap, areas=None) -> InstanceResult:
+    """``lm`` finished (dilated, stats; see :meth:`Lightmap.finish`) and handed on (see bake's
+    ``on_lightmap``)."""
+    return _handed_on(run, lm.finish(run, areas))
 
 
 def _bake_bands(run: TileRun, scene, sizes, bands) -> list:

@@ -7,9 +7,11 @@ the local bake.
             backend, profile grids, triangle magnitudes, built once and reused by every task
             (the BVH on a helper thread while the program is built and the first band rasterised);
             per task: each band rasterised and baked by bake.bake_band (the local code path) into
-            a Lightmap holding only the band's rows
-    client: parts merged by (instance, rows) into each instance's lightmap, then finished (dilate,
-            stats) in scene order exactly as locally
+            a Lightmap holding only the band's rows; then the statistics' texel areas of the
+            task's rows (analysis.stats.texel_areas(rows=), bit for bit those rows of the whole
+            map's)
+    client: parts and areas merged by (instance, rows) as tasks finish, each instance then
+            finished (dilate, area-weighted stats) in scene order exactly as locally
 
 Why bit-identical: a texel's value depends only on its own samples (bake.py), every band is baked
 by the same code on the same kind of device, and the client copies each part into its own rows:
@@ -49,6 +51,7 @@ import distributed
 import numpy as np
 
 from .analysis.grids import evaluate, wanted as wants_grids
+from .analysis.stats import texel_areas
 from .bake import Lightmap, TileRun, bake_band, finish_lightmap, tile_limit
 from .device import make_backend, pack_lights
 from .errors import BakeError, IesBakeError
@@ -65,8 +68,11 @@ from .visibility import EmbreeVisibility, triangle_magnitudes
 TASKS_PER_WORKER = 4
 #: Scenes a worker keeps built (BVH, device, grids) at once; older ones are closed.
 SCENES_KEPT = 2
-#: Thread caps dask puts in a worker process's environment (distributed.nanny.pre-spawn-environ).
-THREAD_CAPS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+#: What --workers drops from the environment dask gives worker processes
+#: (distributed.nanny.pre-spawn-environ): the thread caps, and the malloc trim threshold, which
+#: also turns off glibc's adaptive mmap threshold, so every large numpy temporary is mapped and
+#: faulted in afresh (texel areas: ~25 % more CPU, measured).
+THREAD_CAPS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MALLOC_TRIM_THRESHOLD_")
 
 # ------------------------------------------------------------------------------------------------
 # worker side
@@ -180,13 +186,16 @@ def bake_span(scene, settings, token: str, sizes: list, span: list) -> dict:
     """The task: bands ``span`` [(instance, r0, r1)] of the scene baked on this worker.
 
     Returns {"parts": [(i, r0, r1, img (rows*W, 3) float32 lux, cov (rows*W,) float32,
-    counts)], "totals": this task's counters, "worker": address, "seconds": wall seconds,
-    "device": the backend's description, "bytes": result array bytes}."""
+    counts)], "areas": [(i, R0, R1, (R1 - R0, W) float64 m^2 texel areas of the span's rows of
+    instance i)], "totals": this task's counters, "worker": address, "seconds": wall seconds,
+    "stages": worker stage seconds, "device": the backend's description, "bytes": result array bytes}."""
     t0 = time.perf_counter()
     ws = _worker_scene(token, scene, settings)
+    setup = time.perf_counter() - t0             # > 0 on a worker's first task of the scene
     with ws.lock:
         run = ws.run
         before = dict(run.totals)
+        stages_before = dict(run.stages.seconds)
         parts = []
 
         def rasterise(j):        # never on two threads at once: band j + 1 starts after band j
@@ -194,7 +203,8 @@ def bake_span(scene, settings, token: str, sizes: list, span: list) -> dict:
             return ws.rasterizer(i, *sizes[i]).rows(r0, r1)
 
         first = rasterise(0) if span else None      # while the helper may still build the BVH
-        ws.visibility()
+        with run.stages("bvh_build"):
+            ws.visibility()
         ahead = None
         for j, (i, r0, r1) in enumerate(span):
             tex = first if j == 0 else ahead.result()
@@ -202,9 +212,21 @@ def bake_span(scene, settings, token: str, sizes: list, span: list) -> dict:
             lm = ws.lightmap(i, *sizes[i], r0, r1)
             bake_band(run, tex, lm)
             parts.append((i, r0, r1, lm.img, lm.cov, dict(lm.counts)))
+        # the statistics' texel areas of the task's rows (geometry only): computed here they
+        # spread over the cluster, and the client keeps only dilation and the weighted sums.
+        # After the bands, not beside them: both threads would contend for the GIL (measured).
+        ranges: dict[int, list] = {}
+        for i, r0, r1 in span:
+            ranges.setdefault(i, [r0, r1])[1] = r1
+        with run.stages("areas"):
+            areas = [(i, r0, r1, texel_areas(scene.instances[i], *sizes[i], rows=(r0, r1)))
+                     for i, (r0, r1) in ranges.items()]
         totals = {k: run.totals[k] - before[k] for k in run.totals}
-    return {"parts": parts, "totals": totals, "worker": _address(), "seconds": time.perf_counter() - t0,
-            "device": dict(ws.backend.description), "bytes": int(sum(p[3].nbytes + p[4].nbytes for p in parts))}
+        stages = {k: v - stages_before.get(k, 0.0) for k, v in run.stages.seconds.items()}
+    nbytes = sum(p[3].nbytes + p[4].nbytes for p in parts) + sum(a[3].nbytes for a in areas)
+    return {"parts": parts, "areas": areas, "totals": totals, "worker": _address(),
+            "seconds": time.perf_counter() - t0, "stages": {"setup": setup, **stages},
+            "device": dict(ws.backend.description), "bytes": int(nbytes)}
 
 
 def gather_span(scene, settings, token: str, atlas_key: str, info, atlas, pos, geo, keys, bounce: int,
@@ -279,6 +301,7 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
     futures = [client.submit(bake_span, scene_f, settings, token, sizes, span, pure=False,
                              key=f"ies-bake-span-{n}-{token}") for n, span in enumerate(tasks)]
     index = {f.key: n for n, f in enumerate(futures)}
+    areas: dict[int, np.ndarray] = {}    # (H, W) texel areas per instance, filled by row ranges
     remaining = [0] * len(sizes)         # parts still missing per instance
     for span in tasks:
         for i, _, _ in span:
@@ -293,6 +316,12 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
             for fut in distributed.as_completed(futures):
                 res = _result(fut)
                 fut.release()            # its arrays live on in the lightmaps only
+                for i, r0, r1, a in res["areas"]:
+                    W, H = sizes[i]
+                    if i not in areas:
+                        areas[i] = np.zeros((H, W)) if (r0, r1) != (0, H) else a
+                    if (r0, r1) != (0, H):
+                        areas[i][r0:r1] = a
                 for i, r0, r1, img, cov, counts in res["parts"]:
                     lm = maps.get(i)
                     if lm is None:
@@ -306,10 +335,12 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
                     remaining[i] -= 1
                 for k, v in res["totals"].items():
                     run.totals[k] += v
-                w = workers.setdefault(res["worker"], {"tasks": 0, "seconds": 0.0, "bytes": 0})
+                w = workers.setdefault(res["worker"], {"tasks": 0, "seconds": 0.0, "bytes": 0, "stages": {}})
                 w["tasks"] += 1
                 w["seconds"] += res["seconds"]
                 w["bytes"] += res["bytes"]
+                for k, v in res["stages"].items():
+                    w["stages"][k] = w["stages"].get(k, 0.0) + v
                 result_bytes += res["bytes"]
                 device = device or res["device"]
                 if run.bar is not None:
@@ -319,7 +350,7 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
                     i = len(results)
                     lm = maps.pop(i, None) or Lightmap(i, scene.instances[i], *sizes[i],
                                                        magnitudes=np.empty(0, np.float32))
-                    results.append(finish_lightmap(run, lm))
+                    results.append(finish_lightmap(run, lm, areas=areas.pop(i, None)))
                 del index[fut.key]
         done = True
     finally:
@@ -432,8 +463,8 @@ def cluster_client(workers: int | None = None, scheduler: str | None = None, con
     try:
         if workers is not None:
             # dask caps OpenMP/BLAS at one thread in worker processes, which halves Embree's speed
-            # here (measured): a task is meant to keep every core busy, so the workers keep the
-            # environment the user gave
+            # here (measured), and sets a malloc trim threshold that slows numpy (THREAD_CAPS): a
+            # task is meant to keep every core busy, so the workers keep the environment the user gave
             environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
                        if k not in THREAD_CAPS}
             with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):

@@ -79,7 +79,9 @@ def test_local_cluster_cli_is_bit_identical(demo):
     local = json.loads((demo["local"] / "report.json").read_text())
     for key in ("pairs", "pairs_culled", "rays", "inside_rays", "samples", "invalid_samples", "tiles"):
         assert rep[key] == local[key], key
-    assert [r["lux_mean"] for r in rep["instances"]] == [r["lux_mean"] for r in local["instances"]]
+    # every per-instance figure, the area-weighted ones included (texel areas come from the workers)
+    assert rep["instances"] == local["instances"]
+    assert all("areas" in w["stages"] for w in d["workers"].values())
     # bounces: one pass over the cluster a bounce, gathering over the merged maps
     rep = _bake(demo["scene"], root / "w2_bounce", "--workers", 2, *BOUNCE)
     _assert_same_exrs(demo["local_bounce"], root / "w2_bounce")

@@ -72,12 +72,17 @@ def _polygon_areas(poly: np.ndarray, count: np.ndarray) -> np.ndarray:
     return 0.5 * np.abs(np.where(i[None, :] < count[:, None], cross, 0.0).sum(axis=1))
 
 
-def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = None) -> np.ndarray:
+def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = None, rows=None) -> np.ndarray:
     """(H, W) float64 world area, m^2, of each texel's part of the instance: every triangle's UV
     image clipped exactly to each texel square it touches (float64 polygon clipping), times its
-    world / UV area ratio. Texels with ``coverage`` (H, W) 0 (every sample buried, or none) get 0."""
+    world / UV area ratio. Texels with ``coverage`` (H, W) 0 (every sample buried, or none) get 0.
+
+    rows : (R0, R1) for only texel rows R0..R1-1, as (R1 - R0, W), bit-identical to those rows
+           of the whole map (the same pairs summed in the same order and chunks), so that row
+           bands computed apart (ies_bake.distributed) join into the whole map's areas."""
     n = width * height
-    area = np.zeros(n)
+    R0, R1 = (0, height) if rows is None else (int(rows[0]), int(rows[1]))
+    area = np.zeros((R1 - R0) * width)
     uv = np.asarray(inst.uvs, np.float64)[np.asarray(inst.triangles).astype(np.int64)]
     ratio = triangle_ratios(inst)
     xy = uv * np.array([width, height], np.float64)         # texel units
@@ -96,10 +101,18 @@ def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = Non
         b = max(a + 1, int(np.searchsorted(ends, base + (1 << 18), side="right")))
         t = tris[a:b]
         cnt = per[a:b]
+        t_r0 = r0[t]
+        if rows is not None:      # each triangle's pairs in rows R0..R1-1: a run of its row-major pairs
+            keep = (r1[t] > R0) & (t_r0 < R1)
+            t, t_r0 = t[keep], np.maximum(t_r0[keep], R0)
+            cnt = (c1 - c0)[t] * (np.minimum(r1[t], R1) - t_r0)
+            if not t.size:
+                a = b
+                continue
         tri = np.repeat(t, cnt)
         k = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
         w = (c1 - c0)[tri]
-        col, row = c0[tri] + k % w, r0[tri] + k // w
+        col, row = c0[tri] + k % w, np.repeat(t_r0, cnt) + k // w
         # Most pairs need no clipping: the texel square lies inside the triangle (all four corners
         # on the inner side of every edge: the whole texel) or outside one edge (nothing).
         # Only the rest, along the triangles' edges, are clipped.
@@ -127,11 +140,11 @@ def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = Non
             for axis, lim, below in ((0, ce + 1.0, True), (0, ce, False), (1, re + 1.0, True), (1, re, False)):
                 poly, count = _clip(poly, count, axis, lim, below)
             part[edge] = _polygon_areas(poly, count)
-        area += np.bincount(row * width + col, part / n * ratio[tri], n)      # UV units^2 x m^2 per UV unit^2
+        area += np.bincount((row - R0) * width + col, part / n * ratio[tri], area.shape[0])   # UV units^2 x m^2 per UV unit^2
         a = b
     if coverage is not None:
-        area[np.asarray(coverage).reshape(n) <= 0] = 0.0
-    return area.reshape(height, width)
+        area[np.asarray(coverage).reshape(-1)[R0 * width:R1 * width] <= 0] = 0.0
+    return area.reshape(R1 - R0, width)
 
 
 def area_stats(rgb: np.ndarray, coverage: np.ndarray, area: np.ndarray) -> dict:
