@@ -177,6 +177,12 @@ def finish_lightmap(run: TileRun, lm: Lightmap, areas=None) -> InstanceResult:
     return _handed_on(run, lm.finish(run, areas))
 
 
+def hand_on(run: TileRun, result: InstanceResult) -> InstanceResult:
+    """A result finished elsewhere (a distributed task's :meth:`Lightmap.finish`) handed on as
+    :func:`finish_lightmap` hands on its own."""
+    return _handed_on(run, result)
+
+
 def _bake_bands(run: TileRun, scene, sizes, bands) -> list:
     """Every instance's :class:`InstanceResult`, from the band source ``bands`` (see _bands)."""
     results, current = [], None

@@ -10,8 +10,10 @@ the local bake.
             a Lightmap holding only the band's rows; then the statistics' texel areas of the
             task's rows (analysis.stats.texel_areas(rows=), bit for bit those rows of the whole
             map's)
+            an instance wholly in one task is finished there (dilation, statistics)
     client: parts and areas merged by (instance, rows) as tasks finish, each instance then
-            finished (dilate, area-weighted stats) in scene order exactly as locally
+            finished (dilate, area-weighted stats) in scene order exactly as locally, or handed
+            on as the worker finished it
 
 Why bit-identical: a texel's value depends only on its own samples (bake.py), every band is baked
 by the same code on the same kind of device, and the client copies each part into its own rows:
@@ -52,7 +54,7 @@ import numpy as np
 
 from .analysis.grids import evaluate, wanted as wants_grids
 from .analysis.stats import texel_areas
-from .bake import Lightmap, TileRun, bake_band, finish_lightmap, tile_limit
+from .bake import Lightmap, TileRun, bake_band, finish_lightmap, hand_on, tile_limit
 from .device import make_backend, pack_lights
 from .errors import BakeError, IesBakeError
 from .indirect.gather import bounce_backend, gather_points_into, triangle_tables
@@ -187,7 +189,8 @@ def bake_span(scene, settings, token: str, sizes: list, span: list) -> dict:
 
     Returns {"parts": [(i, r0, r1, img (rows*W, 3) float32 lux, cov (rows*W,) float32,
     counts)], "areas": [(i, R0, R1, (R1 - R0, W) float64 m^2 texel areas of the span's rows of
-    instance i)], "totals": this task's counters, "worker": address, "seconds": wall seconds,
+    instance i)] for instances not finished here, "finished": [(i, InstanceResult)] of instances
+    wholly in the span (dilated, with stats, not yet handed on), "totals": this task's counters, "worker": address, "seconds": wall seconds,
     "stages": worker stage seconds, "device": the backend's description, "bytes": result array bytes}."""
     t0 = time.perf_counter()
     ws = _worker_scene(token, scene, settings)
@@ -205,26 +208,37 @@ def bake_span(scene, settings, token: str, sizes: list, span: list) -> dict:
         first = rasterise(0) if span else None      # while the helper may still build the BVH
         with run.stages("bvh_build"):
             ws.visibility()
+        ranges: dict[int, list] = {}
+        for i, r0, r1 in span:
+            ranges.setdefault(i, [r0, r1])[1] = r1
+        # an instance whose every row is in this task is baked into one map and finished here
+        # (dilation, statistics: the same code as the client's), so the client only hands it on
+        whole = {i: ws.lightmap(i, *sizes[i], 0, sizes[i][1]) for i, (r0, r1) in ranges.items()
+                 if (r0, r1) == (0, sizes[i][1])}
         ahead = None
         for j, (i, r0, r1) in enumerate(span):
             tex = first if j == 0 else ahead.result()
             ahead = ws.helper.submit(rasterise, j + 1) if j + 1 < len(span) else None
-            lm = ws.lightmap(i, *sizes[i], r0, r1)
+            lm = whole.get(i) or ws.lightmap(i, *sizes[i], r0, r1)
             bake_band(run, tex, lm)
-            parts.append((i, r0, r1, lm.img, lm.cov, dict(lm.counts)))
+            if i not in whole:
+                parts.append((i, r0, r1, lm.img, lm.cov, dict(lm.counts)))
         # the statistics' texel areas of the task's rows (geometry only): computed here they
         # spread over the cluster, and the client keeps only dilation and the weighted sums.
         # After the bands, not beside them: both threads would contend for the GIL (measured).
-        ranges: dict[int, list] = {}
-        for i, r0, r1 in span:
-            ranges.setdefault(i, [r0, r1])[1] = r1
         with run.stages("areas"):
             areas = [(i, r0, r1, texel_areas(scene.instances[i], *sizes[i], rows=(r0, r1)))
                      for i, (r0, r1) in ranges.items()]
+        finished = []
+        for i, r0, r1, a in areas:
+            if i in whole:
+                finished.append((i, whole.pop(i).finish(run, a)))
+        areas = [a for a in areas if a[0] not in dict(finished)]
         totals = {k: run.totals[k] - before[k] for k in run.totals}
         stages = {k: v - stages_before.get(k, 0.0) for k, v in run.stages.seconds.items()}
-    nbytes = sum(p[3].nbytes + p[4].nbytes for p in parts) + sum(a[3].nbytes for a in areas)
-    return {"parts": parts, "areas": areas, "totals": totals, "worker": _address(),
+    nbytes = (sum(p[3].nbytes + p[4].nbytes for p in parts) + sum(a[3].nbytes for a in areas)
+              + sum(r.irradiance.nbytes + r.coverage.nbytes for _, r in finished))
+    return {"parts": parts, "areas": areas, "finished": finished, "totals": totals, "worker": _address(),
             "seconds": time.perf_counter() - t0, "stages": {"setup": setup, **stages},
             "device": dict(ws.backend.description), "bytes": int(nbytes)}
 
@@ -302,6 +316,8 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
                              key=f"ies-bake-span-{n}-{token}") for n, span in enumerate(tasks)]
     index = {f.key: n for n, f in enumerate(futures)}
     areas: dict[int, np.ndarray] = {}    # (H, W) texel areas per instance, filled by row ranges
+    finished: dict[int, object] = {}     # InstanceResults finished on the workers, not yet handed on
+    on_workers = 0
     remaining = [0] * len(sizes)         # parts still missing per instance
     for span in tasks:
         for i, _, _ in span:
@@ -316,6 +332,10 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
             for fut in distributed.as_completed(futures):
                 res = _result(fut)
                 fut.release()            # its arrays live on in the lightmaps only
+                for i, result in res["finished"]:
+                    finished[i] = result
+                    remaining[i] = 0
+                    on_workers += 1
                 for i, r0, r1, a in res["areas"]:
                     W, H = sizes[i]
                     if i not in areas:
@@ -348,6 +368,9 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
                 # finish in scene order, as soon as every part of the next instance is in
                 while len(results) < len(sizes) and remaining[len(results)] == 0:
                     i = len(results)
+                    if i in finished:
+                        results.append(hand_on(run, finished.pop(i)))
+                        continue
                     lm = maps.pop(i, None) or Lightmap(i, scene.instances[i], *sizes[i],
                                                        magnitudes=np.empty(0, np.float32))
                     results.append(finish_lightmap(run, lm, areas=areas.pop(i, None)))
@@ -358,7 +381,7 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
             client.cancel([f for f in futures if f.key in index])
         if not (done and (settings.bounces > 0 or wants_grids(settings))):
             client.cancel([scene_f])
-    report = {"workers": dict(sorted(workers.items())), "tasks": len(tasks),
+    report = {"workers": dict(sorted(workers.items())), "tasks": len(tasks), "finished_on_workers": on_workers,
               "bytes_per_task": result_bytes / max(len(tasks), 1), "task_arg_bytes": arg_bytes, "scene_bytes": scene_bytes,
               "backend": _Device(device or {"backend": settings.device})}
     if settings.bounces > 0 or wants_grids(settings):   # bounces and grids reuse the scene on the workers
@@ -468,8 +491,10 @@ def cluster_client(workers: int | None = None, scheduler: str | None = None, con
             environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
                        if k not in THREAD_CAPS}
             with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+                # the scheduler's HTTP server on a free port: dask's default 8787 may be taken (by
+                # another cluster), and its warning would reach the CLI's stderr
                 cluster = distributed.LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
-                                                   dashboard_address=None, silence_logs=logging.CRITICAL)
+                                                   dashboard_address=":0", silence_logs=logging.CRITICAL)
             client = distributed.Client(cluster, timeout=connect_timeout)
             where = f"the local cluster of {workers} workers"
         else:

@@ -82,6 +82,8 @@ def test_local_cluster_cli_is_bit_identical(demo):
     # every per-instance figure, the area-weighted ones included (texel areas come from the workers)
     assert rep["instances"] == local["instances"]
     assert all("areas" in w["stages"] for w in d["workers"].values())
+    # the demo's maps are one band each: every instance is finished on a worker
+    assert d["finished_on_workers"] == len(rep["instances"])
     # bounces: one pass over the cluster a bounce, gathering over the merged maps
     rep = _bake(demo["scene"], root / "w2_bounce", "--workers", 2, *BOUNCE)
     _assert_same_exrs(demo["local_bounce"], root / "w2_bounce")
@@ -172,7 +174,7 @@ def test_worker_killed_mid_bake_gives_identical_output(demo, tmp_path):
 
     settings = BakeSettings(texel_density=8.0, previews=False, viewer=False)
     scene = load_scene(demo["scene"])
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
                                   silence_logs=50) as cluster, distributed.Client(cluster) as client:
         pids = client.run(os.getpid)
         bar = _KillingBar(pids.values())
@@ -248,3 +250,26 @@ def test_calculation_grids_on_a_cluster_equal_the_local_grids(demo, bounces):
         a = (root / f"grid_local_{tag}" / "grids" / f"work_plane{suffix}").read_bytes()
         assert a == (root / f"grid_w2_{tag}" / "grids" / f"work_plane{suffix}").read_bytes()
     assert a and (root / f"grid_local_{tag}" / "grids" / "work_plane.csv").read_text().count("\n") > 4
+
+
+def test_an_instance_split_over_tasks_equals_the_local_bake():
+    """A map whose bands span several tasks is joined and finished on the client (rows and texel
+    areas by row range), one in a single task on a worker: both equal the local bake's bit for bit."""
+    from bake_helpers import instance, light, scene, unit_uv_quad
+    from ies_bake import BakeSettings, bake
+    from ies_bake.photometry import isotropic_profile
+
+    big = instance(unit_uv_quad("floor", (-2, 0, 2), (4, 0, 0), (0, 0, -4)), node=0)
+    small = instance(unit_uv_quad("tile", (-0.1, 0, -1.9), (0.2, 0, 0), (0, 0.2, 0)), node=1)
+    sc = scene([big, small], [light(isotropic_profile(300.0), (0.3, 1.5, 0.2))])
+    # the floor 128^2 texels in bands of 8 rows, the tile one band of its own
+    settings = BakeSettings(texel_density=32, min_size=16, samples=2, tile_size=4096, previews=False, viewer=False)
+    local = bake(sc, settings)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                  silence_logs=50) as cluster, distributed.Client(cluster) as client:
+        dist = bake(sc, settings, client=client)
+    d = dist.report["distributed"]
+    assert d["tasks"] > 2 and 0 < d["finished_on_workers"] < len(sc.instances)
+    for a, b in zip(local.instances, dist.instances):
+        assert np.array_equal(a.irradiance, b.irradiance) and np.array_equal(a.coverage, b.coverage), a.name
+        assert a.stats == b.stats, a.name
