@@ -190,7 +190,8 @@ def bake_span(scene, settings, token: str, sizes: list, span: list) -> dict:
     Returns {"parts": [(i, r0, r1, img (rows*W, 3) float32 lux, cov (rows*W,) float32,
     counts)], "areas": [(i, R0, R1, (R1 - R0, W) float64 m^2 texel areas of the span's rows of
     instance i)] for instances not finished here, "finished": [(i, InstanceResult)] of instances
-    wholly in the span (dilated, with stats, not yet handed on), "totals": this task's counters, "worker": address, "seconds": wall seconds,
+    wholly in the span (dilated, with stats, not yet handed on), "totals": this task's counters,
+    "worker": address, "seconds": wall seconds,
     "stages": worker stage seconds, "device": the backend's description, "bytes": result array bytes}."""
     t0 = time.perf_counter()
     ws = _worker_scene(token, scene, settings)

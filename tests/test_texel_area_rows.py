@@ -25,5 +25,5 @@ def test_row_bands_join_into_the_whole_maps_areas_bit_for_bit(W, H, cuts):
     joined = np.concatenate(parts)
     assert whole.sum() > 0 and np.array_equal(joined, whole)
     cov = rng.uniform(size=(H, W)) > 0.3
-    assert np.array_equal(np.concatenate([texel_areas(inst, W, H, cov, rows=(a, b)) for a, b in zip(cuts[:-1], cuts[1:])]),
-                          texel_areas(inst, W, H, cov))
+    bands = [texel_areas(inst, W, H, cov, rows=(a, b)) for a, b in zip(cuts[:-1], cuts[1:])]
+    assert np.array_equal(np.concatenate(bands), texel_areas(inst, W, H, cov))

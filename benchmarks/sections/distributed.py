@@ -12,8 +12,13 @@ processes against the plain local bake of the same scene and settings, and the b
 - ``bit_identical``: every irradiance and coverage array of both cluster bakes equals the local one;
 - bytes: ``scene_bytes`` (the pickled scene, broadcast once to each worker), ``task_arg_bytes``
   (what one task sends besides the scene future: settings, sizes, its bands), ``bytes_per_task``
-  (the lightmap rows one task sends back: 16 bytes a texel), ``bytes_per_worker`` (2 workers: scene +
-  arguments in, results out, mean over workers).
+  (what one task sends back: 16 bytes a texel of lightmap rows, plus 8 bytes a texel of texel
+  areas for a map split over tasks; a map finished on its worker sends its dilated map and
+  coverage instead), ``bytes_per_worker`` (2 workers: scene + arguments in, results out, mean over
+  workers);
+- per cluster: tasks, ``finished_on_workers`` (maps wholly in one task, dilated and with stats
+  there) and per worker ``{tasks, seconds, bytes, stages}`` (the workers' stage seconds: setup,
+  bvh_build (the wait not hidden by the program build), the tile stages, areas, dilate, stats).
 """
 from __future__ import annotations
 
@@ -65,7 +70,7 @@ def run(mode, ctx) -> dict:
             res[f"workers_{n}_seconds"] = time.perf_counter() - t0
         d = out.report["distributed"]
         res[f"workers_{n}"] = {"tasks": d["tasks"], "workers": d["workers"], "bytes_per_task": d["bytes_per_task"],
-                               "task_arg_bytes": d["task_arg_bytes"]}
+                               "task_arg_bytes": d["task_arg_bytes"], "finished_on_workers": d["finished_on_workers"]}
         res["bit_identical"] &= all(np.array_equal(a.irradiance, b.irradiance) and np.array_equal(a.coverage, b.coverage)
                                     for a, b in zip(local.instances, out.instances))
         ctx.log(f"  {n} worker(s): {res[f'workers_{n}_seconds']:.2f} s vs local {res['local_seconds']:.2f} s")

@@ -140,7 +140,8 @@ def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = Non
             for axis, lim, below in ((0, ce + 1.0, True), (0, ce, False), (1, re + 1.0, True), (1, re, False)):
                 poly, count = _clip(poly, count, axis, lim, below)
             part[edge] = _polygon_areas(poly, count)
-        area += np.bincount((row - R0) * width + col, part / n * ratio[tri], area.shape[0])   # UV units^2 x m^2 per UV unit^2
+        # UV units^2 x m^2 per UV unit^2
+        area += np.bincount((row - R0) * width + col, part / n * ratio[tri], area.shape[0])
         a = b
     if coverage is not None:
         area[np.asarray(coverage).reshape(-1)[R0 * width:R1 * width] <= 0] = 0.0
