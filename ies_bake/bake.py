@@ -33,7 +33,7 @@ from .device import make_backend
 from .device.limits import PAIR_BUDGET, RAY_BATCH
 from .device.pack import pack_lights
 from .device.runner import pooled_runner
-from .analysis.grids import bake_grids
+from .analysis.grids import GridGather, bake_grids, grid_specs
 from .analysis.stats import area_stats, texel_areas
 from .layout import bands, lightmap_size, tiles
 from .errors import BakeError
@@ -141,7 +141,9 @@ class Lightmap:
         self.group_names = tuple(group_names)
         self.groups = np.zeros((len(self.group_names), (r1 - r0) * W, 3), np.float32) if self.group_names else None
 
-    def finish(self, run: TileRun) -> InstanceResult:
+    def finish(self, run: TileRun, areas=None) -> InstanceResult:
+        """Dilated and with its statistics; ``areas`` : the instance's (H, W) texel_areas when
+        computed elsewhere (ies_bake.distributed), the same weights surface_stats computes."""
         np.clip(self.cov, 0.0, 1.0, out=self.cov)
         img = self.img.reshape(self.H, self.W, 3)
         cov = self.cov.reshape(self.H, self.W)
@@ -151,7 +153,7 @@ class Lightmap:
         c = self.counts
         layers = {}
         with run.stages("stats"):
-            area = texel_areas(self.inst, self.W, self.H, cov)
+            area = texel_areas(self.inst, self.W, self.H, cov) if areas is None else areas
             stats = area_stats(img, cov, area)
         if self.groups is not None:      # each group's share, dilated like the total
             with run.stages("dilate"):
@@ -184,9 +186,16 @@ def bake_band(run: TileRun, tex, lm: Lightmap) -> None:
         _bake_tile(run, tex, a, b, starts, lm)
 
 
-def finish_lightmap(run: TileRun, lm: Lightmap) -> InstanceResult:
-    """``lm`` finished (dilated, stats) and handed on (see bake's ``on_lightmap``)."""
-    return _handed_on(run, lm.finish(run))
+def finish_lightmap(run: TileRun, lm: Lightmap, areas=None) -> InstanceResult:
+    """``lm`` finished (dilated, stats; see :meth:`Lightmap.finish`) and handed on (see bake's
+    ``on_lightmap``)."""
+    return _handed_on(run, lm.finish(run, areas))
+
+
+def hand_on(run: TileRun, result: InstanceResult) -> InstanceResult:
+    """A result finished elsewhere (a distributed task's :meth:`Lightmap.finish`) handed on as
+    :func:`finish_lightmap` hands on its own."""
+    return _handed_on(run, result)
 
 
 def _bake_bands(run: TileRun, scene, sizes, bands) -> list:
@@ -317,7 +326,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
             there and drops the arrays, so memory holds one finished lightmap, not all of them.
     client : a ``distributed.Client``: the direct pass runs as tasks on its cluster
             (:mod:`ies_bake.distributed`), bit-identical to the local bake; so do the bounces' gathers, one
-            pass a bounce (the maps between them are made here).
+            pass a bounce (the maps between them are made here), and the calculation grids' points.
 
     Returns a :class:`BakeResult`; nothing is written (see :func:`write_outputs`).
     """
@@ -348,10 +357,10 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
     # ExitStack, not try/finally: the exception reaches pooled_runner, which then discards the
     # runner instead of pooling it. Callbacks run last-registered first, so the backend hands its
     # mappings back before the runner is released, and the helper is stopped last.
-    # on a cluster the workers trace and light the direct pass: the BVH and the device are
-    # needed here only for the bounces and the calculation grids
-    wants_grids = settings.work_plane is not None or settings.grids is not None
-    local = client is None or settings.bounces > 0 or wants_grids
+    # on a cluster the workers trace and light the direct pass and the calculation grids: the
+    # BVH and the device are needed here only for the bounces
+    local = client is None or settings.bounces > 0
+    specs = grid_specs(scene, settings)     # a bad grids.json fails before the bake, not after
     with ExitStack() as exits:
         exits.callback(_stop_helper, helper, vis_state)
         if (settings.shadows or settings.inside_rays > 0) and local:
@@ -416,17 +425,19 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
             remote = cluster.pop("remote", None)        # the bounces' gathers run on the cluster too
             if remote is not None:
                 exits.callback(remote.close)
-        indirect = None
-        if settings.bounces > 0:       # bounced light on top of the finished direct maps
-            from .indirect import gather_indirect
+        indirect = gathered = None
+        if settings.bounces > 0:       # bounced light on top of the finished direct maps, and at grid points
+            from .indirect.gather import gather_indirect
 
+            gathered = GridGather(scene, specs) if specs else None
             indirect = gather_indirect(scene, results, settings, vis, runner, None, stages,
                                        remote=remote if cluster is not None else None,
-                                       groups=groups.names if groups is not None else ())
+                                       groups=groups.names if groups is not None else (), points=gathered)
             if on_lightmap is not None:
                 run.on_lightmap = on_lightmap
                 results = [_handed_on(run, r) for r in results]
-        grids = bake_grids(scene, settings, vis, backend, stages)     # calculation grids: direct light at points
+        grids = bake_grids(scene, settings, vis, backend, stages, specs=specs, gathered=gathered,
+                           direct=remote.evaluate if remote is not None else None)
         kernel_times, reused = {}, False
         if runner is not None:     # read before the runner goes back to the pool
             kernel_times = {"build": runner.times.build_seconds, **runner.times.kernel_seconds}
@@ -439,8 +450,6 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
     if indirect is not None:
         report.update({k: v for k, v in indirect.items() if k != "emissive_group"})
     report["grids"] = [g.entry() for g in grids]
-    if grids and settings.bounces > 0:
-        report["warnings"].append("calculation grids hold direct light only: bounced light is not gathered at grid points")
     if cluster is not None:
         report["distributed"] = cluster
     return BakeResult(scene, settings, results, report, grids)

@@ -4,11 +4,16 @@ the local bake.
     client: scene --scatter(broadcast)--> every worker, once
             (instance, r0, r1) bands (layout.band_jobs) grouped into tasks of about equal samples
     worker: per scene (keyed by the scattered scene's key): EmbreeVisibility, OpenCL runner and
-            backend, profile grids, triangle magnitudes, built once and reused by every task;
+            backend, profile grids, triangle magnitudes, built once and reused by every task
+            (the BVH on a helper thread while the program is built and the first band rasterised);
             per task: each band rasterised and baked by bake.bake_band (the local code path) into
-            a Lightmap holding only the band's rows
-    client: parts merged by (instance, rows) into each instance's lightmap, then finished (dilate,
-            stats) in scene order exactly as locally
+            a Lightmap holding only the band's rows; then the statistics' texel areas of the
+            task's rows (analysis.stats.texel_areas(rows=), bit for bit those rows of the whole
+            map's)
+            an instance wholly in one task is finished there (dilation, statistics)
+    client: parts and areas merged by (instance, rows) as tasks finish, each instance then
+            finished (dilate, area-weighted stats) in scene order exactly as locally, or handed
+            on as the worker finished it
 
 Why bit-identical: a texel's value depends only on its own samples (bake.py), every band is baked
 by the same code on the same kind of device, and the client copies each part into its own rows:
@@ -20,6 +25,11 @@ the previous bounce's maps (indirect.gather, as locally) and broadcasts it; each
 are split into spans run as :func:`gather_span` tasks by the same batch code
 (indirect.gather.gather_points_into), whose points' records do not depend on their batch, and
 joined in point order.
+
+Calculation grids: their points are split into spans run as :func:`grid_span` tasks
+(analysis.grids.evaluate, the local code; a point's value does not depend on its span) and joined
+in point order; with bounces each bounce also gathers the grid points (analysis.grids.GridGather)
+through the same gather spans as the texels.
 
 dask is imported only here, and this module only when a client, ``--workers`` or ``--scheduler``
 is used.
@@ -42,7 +52,9 @@ import dask
 import distributed
 import numpy as np
 
-from .bake import Lightmap, TileRun, bake_band, finish_lightmap, tile_limit
+from .analysis.grids import evaluate, wanted as wants_grids
+from .analysis.stats import texel_areas
+from .bake import Lightmap, TileRun, bake_band, finish_lightmap, hand_on, tile_limit
 from .device import make_backend, pack_lights
 from .errors import BakeError, IesBakeError
 from .indirect.gather import bounce_backend, gather_points_into, triangle_tables
@@ -58,8 +70,11 @@ from .visibility import EmbreeVisibility, triangle_magnitudes
 TASKS_PER_WORKER = 4
 #: Scenes a worker keeps built (BVH, device, grids) at once; older ones are closed.
 SCENES_KEPT = 2
-#: Thread caps dask puts in a worker process's environment (distributed.nanny.pre-spawn-environ).
-THREAD_CAPS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+#: What --workers drops from the environment dask gives worker processes
+#: (distributed.nanny.pre-spawn-environ): the thread caps, and the malloc trim threshold, which
+#: also turns off glibc's adaptive mmap threshold, so every large numpy temporary is mapped and
+#: faulted in afresh (texel areas: ~25 % more CPU, measured).
+THREAD_CAPS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MALLOC_TRIM_THRESHOLD_")
 
 # ------------------------------------------------------------------------------------------------
 # worker side
@@ -71,31 +86,52 @@ class _WorkerScene:
     def __init__(self, scene, settings):
         self.scene, self.settings = scene, settings
         self.lock = threading.Lock()       # a worker with several threads runs one task at a time
-        self.vis = (EmbreeVisibility(scene, threads=settings.threads)
-                    if settings.shadows or settings.inside_rays > 0 or settings.bounces > 0 else None)
-        grids: dict[int, object] = {}
+        # builds the BVH while this thread resamples the profiles, builds the OpenCL program and
+        # rasterises the first band (as the local bake overlaps them), then rasterises each
+        # task's next band while its current one is lit and traced (as layout.bands)
+        self.helper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ies_bake-worker-raster")
+        self.vis = None
+        self.vis_job = (self.helper.submit(EmbreeVisibility, scene, threads=settings.threads)
+                        if settings.shadows or settings.inside_rays > 0 or settings.bounces > 0 else None)
+        try:
+            grids: dict[int, object] = {}
 
-        def grid_for(light):
-            if id(light.profile) not in grids:
-                grids[id(light.profile)] = light.profile.to_grid(settings.profile_resolution)
-            return grids[id(light.profile)]
+            def grid_for(light):
+                if id(light.profile) not in grids:
+                    grids[id(light.profile)] = light.profile.to_grid(settings.profile_resolution)
+                return grids[id(light.profile)]
 
-        pack = pack_lights(scene.lights, grid_for)
-        runner = None
-        if settings.device != "numpy":
-            from .device.runner import Runner
+            pack = pack_lights(scene.lights, grid_for)
+            runner = None
+            if settings.device != "numpy":
+                from .device.runner import Runner
 
-            runner = Runner(settings.device)
-        self.runner = runner
-        self.backend = make_backend(pack, settings.device, runner=runner)
+                runner = Runner(settings.device)
+            self.runner = runner
+            self.backend = make_backend(pack, settings.device, runner=runner)
+        except BaseException:
+            self._drop_vis()
+            raise
         self.bounce = None              # the gathers' backend, on the first bounce task
         self.atlas_key = None           # the radiosity atlas it holds
-        self.run = TileRun(settings, self.backend, self.vis, float(settings.shadow_bias or 0.0), pack.count,
+        self.run = TileRun(settings, self.backend, None, float(settings.shadow_bias or 0.0), pack.count,
                            tile_limit(settings, pack.count), Stages(), None)
         self.magnitudes: dict[int, np.ndarray] = {}
         self.raster: tuple | None = None    # (instance index, Rasterizer) of the last instance
-        # rasterises a task's next band while its current one is lit and traced (as layout.bands)
-        self.helper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ies_bake-worker-raster")
+
+    def visibility(self):
+        """The scene's EmbreeVisibility (None when nothing is traced), waiting for its build."""
+        if self.vis_job is not None:
+            self.vis = self.run.vis = self.vis_job.result()
+            self.vis_job = None
+        return self.vis
+
+    def _drop_vis(self) -> None:
+        """A failed set-up: the helper stops, and a BVH still being built is closed when done."""
+        job, self.vis_job = self.vis_job, None
+        if job is not None and not job.cancel():
+            job.add_done_callback(lambda j: j.exception() is None and j.result().close())
+        self.helper.shutdown(wait=False, cancel_futures=True)
 
     def rasterizer(self, i: int, W: int, H: int) -> Rasterizer:
         if self.raster is None or self.raster[0] != i:
@@ -114,7 +150,7 @@ class _WorkerScene:
             lk = check_rays(self.settings.indirect_rays)
             self.lk = lk
             self.bounce = bounce_backend(self.runner, sobol_2d((1 << lk) // 2), lk)
-            self.tables = triangle_tables(self.scene, self.vis)
+            self.tables = triangle_tables(self.scene, self.visibility())
         if self.atlas_key != atlas_key:
             self.bounce.set_scene(*self.tables, info)
             self.bounce.set_atlas(atlas)
@@ -124,6 +160,7 @@ class _WorkerScene:
         return out
 
     def close(self) -> None:
+        self.visibility()
         self.helper.shutdown(wait=True)
         if self.bounce is not None:
             self.bounce.close()
@@ -151,29 +188,60 @@ def bake_span(scene, settings, token: str, sizes: list, span: list) -> dict:
     """The task: bands ``span`` [(instance, r0, r1)] of the scene baked on this worker.
 
     Returns {"parts": [(i, r0, r1, img (rows*W, 3) float32 lux, cov (rows*W,) float32,
-    counts)], "totals": this task's counters, "worker": address, "seconds": wall seconds,
-    "device": the backend's description, "bytes": result array bytes}."""
+    counts)], "areas": [(i, R0, R1, (R1 - R0, W) float64 m^2 texel areas of the span's rows of
+    instance i)] for instances not finished here, "finished": [(i, InstanceResult)] of instances
+    wholly in the span (dilated, with stats, not yet handed on), "totals": this task's counters,
+    "worker": address, "seconds": wall seconds,
+    "stages": worker stage seconds, "device": the backend's description, "bytes": result array bytes}."""
     t0 = time.perf_counter()
     ws = _worker_scene(token, scene, settings)
+    setup = time.perf_counter() - t0             # > 0 on a worker's first task of the scene
     with ws.lock:
         run = ws.run
         before = dict(run.totals)
+        stages_before = dict(run.stages.seconds)
         parts = []
 
         def rasterise(j):        # never on two threads at once: band j + 1 starts after band j
             i, r0, r1 = span[j]
             return ws.rasterizer(i, *sizes[i]).rows(r0, r1)
 
+        first = rasterise(0) if span else None      # while the helper may still build the BVH
+        with run.stages("bvh_build"):
+            ws.visibility()
+        ranges: dict[int, list] = {}
+        for i, r0, r1 in span:
+            ranges.setdefault(i, [r0, r1])[1] = r1
+        # an instance whose every row is in this task is baked into one map and finished here
+        # (dilation, statistics: the same code as the client's), so the client only hands it on
+        whole = {i: ws.lightmap(i, *sizes[i], 0, sizes[i][1]) for i, (r0, r1) in ranges.items()
+                 if (r0, r1) == (0, sizes[i][1])}
         ahead = None
         for j, (i, r0, r1) in enumerate(span):
-            tex = rasterise(j) if ahead is None else ahead.result()
+            tex = first if j == 0 else ahead.result()
             ahead = ws.helper.submit(rasterise, j + 1) if j + 1 < len(span) else None
-            lm = ws.lightmap(i, *sizes[i], r0, r1)
+            lm = whole.get(i) or ws.lightmap(i, *sizes[i], r0, r1)
             bake_band(run, tex, lm)
-            parts.append((i, r0, r1, lm.img, lm.cov, dict(lm.counts)))
+            if i not in whole:
+                parts.append((i, r0, r1, lm.img, lm.cov, dict(lm.counts)))
+        # the statistics' texel areas of the task's rows (geometry only): computed here they
+        # spread over the cluster, and the client keeps only dilation and the weighted sums.
+        # After the bands, not beside them: both threads would contend for the GIL (measured).
+        with run.stages("areas"):
+            areas = [(i, r0, r1, texel_areas(scene.instances[i], *sizes[i], rows=(r0, r1)))
+                     for i, (r0, r1) in ranges.items()]
+        finished = []
+        for i, r0, r1, a in areas:
+            if i in whole:
+                finished.append((i, whole.pop(i).finish(run, a)))
+        areas = [a for a in areas if a[0] not in dict(finished)]
         totals = {k: run.totals[k] - before[k] for k in run.totals}
-    return {"parts": parts, "totals": totals, "worker": _address(), "seconds": time.perf_counter() - t0,
-            "device": dict(ws.backend.description), "bytes": int(sum(p[3].nbytes + p[4].nbytes for p in parts))}
+        stages = {k: v - stages_before.get(k, 0.0) for k, v in run.stages.seconds.items()}
+    nbytes = (sum(p[3].nbytes + p[4].nbytes for p in parts) + sum(a[3].nbytes for a in areas)
+              + sum(r.irradiance.nbytes + r.coverage.nbytes for _, r in finished))
+    return {"parts": parts, "areas": areas, "finished": finished, "totals": totals, "worker": _address(),
+            "seconds": time.perf_counter() - t0, "stages": {"setup": setup, **stages},
+            "device": dict(ws.backend.description), "bytes": int(nbytes)}
 
 
 def gather_span(scene, settings, token: str, atlas_key: str, info, atlas, pos, geo, keys, bounce: int,
@@ -184,6 +252,16 @@ def gather_span(scene, settings, token: str, atlas_key: str, info, atlas, pos, g
     ws = _worker_scene(token, scene, settings)
     with ws.lock:
         out = ws.gather(atlas_key, info, atlas, pos, geo, keys, bounce, eps)
+    return {"out": out, "worker": _address(), "seconds": time.perf_counter() - t0, "bytes": int(out.nbytes)}
+
+
+def grid_span(scene, settings, token: str, points, normals) -> dict:
+    """The task of a calculation grid: (n, 3) float32 direct lux at ``points`` (n, 3) float64
+    world metres facing ``normals``, by analysis.grids.evaluate on this worker's BVH and device."""
+    t0 = time.perf_counter()
+    ws = _worker_scene(token, scene, settings)
+    with ws.lock:
+        out = evaluate(scene, settings, ws.visibility(), ws.backend, points, normals)
     return {"out": out, "worker": _address(), "seconds": time.perf_counter() - t0, "bytes": int(out.nbytes)}
 
 
@@ -238,6 +316,9 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
     futures = [client.submit(bake_span, scene_f, settings, token, sizes, span, pure=False,
                              key=f"ies-bake-span-{n}-{token}") for n, span in enumerate(tasks)]
     index = {f.key: n for n, f in enumerate(futures)}
+    areas: dict[int, np.ndarray] = {}    # (H, W) texel areas per instance, filled by row ranges
+    finished: dict[int, object] = {}     # InstanceResults finished on the workers, not yet handed on
+    on_workers = 0
     remaining = [0] * len(sizes)         # parts still missing per instance
     for span in tasks:
         for i, _, _ in span:
@@ -252,6 +333,16 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
             for fut in distributed.as_completed(futures):
                 res = _result(fut)
                 fut.release()            # its arrays live on in the lightmaps only
+                for i, result in res["finished"]:
+                    finished[i] = result
+                    remaining[i] = 0
+                    on_workers += 1
+                for i, r0, r1, a in res["areas"]:
+                    W, H = sizes[i]
+                    if i not in areas:
+                        areas[i] = np.zeros((H, W)) if (r0, r1) != (0, H) else a
+                    if (r0, r1) != (0, H):
+                        areas[i][r0:r1] = a
                 for i, r0, r1, img, cov, counts in res["parts"]:
                     lm = maps.get(i)
                     if lm is None:
@@ -265,10 +356,12 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
                     remaining[i] -= 1
                 for k, v in res["totals"].items():
                     run.totals[k] += v
-                w = workers.setdefault(res["worker"], {"tasks": 0, "seconds": 0.0, "bytes": 0})
+                w = workers.setdefault(res["worker"], {"tasks": 0, "seconds": 0.0, "bytes": 0, "stages": {}})
                 w["tasks"] += 1
                 w["seconds"] += res["seconds"]
                 w["bytes"] += res["bytes"]
+                for k, v in res["stages"].items():
+                    w["stages"][k] = w["stages"].get(k, 0.0) + v
                 result_bytes += res["bytes"]
                 device = device or res["device"]
                 if run.bar is not None:
@@ -276,30 +369,38 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
                 # finish in scene order, as soon as every part of the next instance is in
                 while len(results) < len(sizes) and remaining[len(results)] == 0:
                     i = len(results)
+                    if i in finished:
+                        results.append(hand_on(run, finished.pop(i)))
+                        continue
                     lm = maps.pop(i, None) or Lightmap(i, scene.instances[i], *sizes[i],
                                                        magnitudes=np.empty(0, np.float32))
-                    results.append(finish_lightmap(run, lm))
+                    results.append(finish_lightmap(run, lm, areas=areas.pop(i, None)))
                 del index[fut.key]
         done = True
     finally:
         if index:                        # an error: the tasks still queued are of no use
             client.cancel([f for f in futures if f.key in index])
-        if not (done and settings.bounces > 0):
+        if not (done and (settings.bounces > 0 or wants_grids(settings))):
             client.cancel([scene_f])
-    report = {"workers": dict(sorted(workers.items())), "tasks": len(tasks),
+    report = {"workers": dict(sorted(workers.items())), "tasks": len(tasks), "finished_on_workers": on_workers,
               "bytes_per_task": result_bytes / max(len(tasks), 1), "task_arg_bytes": arg_bytes, "scene_bytes": scene_bytes,
               "backend": _Device(device or {"backend": settings.device})}
-    if settings.bounces > 0:             # the bounces reuse the scene on the workers, then drop it
+    if settings.bounces > 0 or wants_grids(settings):   # bounces and grids reuse the scene on the workers
         report["remote"] = RemoteGather(client, scene_f, settings, report)
     return results, report
 
 
 class RemoteGather:
     """indirect.gather_indirect's ``remote``: each bounce's atlas broadcast once, each gather's
-    points split into spans run as :func:`gather_span` tasks and joined in point order."""
+    points split into spans run as :func:`gather_span` tasks and joined in point order; and
+    analysis.grids.bake_grids' ``direct``: grid points split the same way into :func:`grid_span`
+    tasks."""
 
     #: Points a gather task holds at least (smaller gathers are one task).
     MIN_POINTS = 4096
+    #: Grid points a grid task holds at least: a point costs a few microseconds a light, so even
+    #: small grids are split (into at most TASKS_PER_WORKER tasks a worker)
+    MIN_GRID_POINTS = 64
 
     def __init__(self, client, scene_f, settings, report: dict):
         self.client, self.scene_f, self.settings, self.report = client, scene_f, settings, report
@@ -315,14 +416,28 @@ class RemoteGather:
             self.client.cancel([old])
 
     def gather(self, pos, geo, keys, bounce: int, eps: float) -> np.ndarray:
-        n = pos.shape[0]
-        workers = max(1, len(self.client.scheduler_info().get("workers", {})))
-        parts = max(1, min(-(-n // self.MIN_POINTS), TASKS_PER_WORKER * workers))
-        cuts = [n * j // parts for j in range(parts + 1)]
         key = self.atlas_f.key
-        futures = [self.client.submit(gather_span, self.scene_f, self.settings, self.scene_f.key, key, self.info,
-                                      self.atlas_f, pos[a:b], geo[a:b], keys[a:b], bounce, float(eps), pure=False)
-                   for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+        outs = self._spans(pos.shape[0], self.MIN_POINTS, lambda a, b: (
+            gather_span, self.scene_f, self.settings, self.scene_f.key, key, self.info, self.atlas_f,
+            pos[a:b], geo[a:b], keys[a:b], bounce, float(eps)))
+        self.report["bounce_tasks"] += len(outs)
+        return np.concatenate(outs) if outs else np.empty((0, 8), np.float32)
+
+    def evaluate(self, points, normals) -> np.ndarray:
+        """(n, 3) float32 direct lux at grid points (analysis.grids.evaluate, on the workers)."""
+        points, normals = np.ascontiguousarray(points, np.float64), np.ascontiguousarray(normals, np.float64)
+        outs = self._spans(points.shape[0], self.MIN_GRID_POINTS, lambda a, b: (
+            grid_span, self.scene_f, self.settings, self.scene_f.key, points[a:b], normals[a:b]))
+        self.report["grid_tasks"] = self.report.get("grid_tasks", 0) + len(outs)
+        return np.concatenate(outs) if outs else np.zeros((0, 3), np.float32)
+
+    def _spans(self, n: int, least: int, task) -> list:
+        """``task(a, b)`` -> (function, *args) for spans [a, b) of n points, at least ``least``
+        points each, at most TASKS_PER_WORKER a worker; their "out" arrays in point order."""
+        workers = max(1, len(self.client.scheduler_info().get("workers", {})))
+        parts = max(1, min(-(-n // least), TASKS_PER_WORKER * workers))
+        cuts = [n * j // parts for j in range(parts + 1)]
+        futures = [self.client.submit(*task(a, b), pure=False) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
         try:
             outs = [_result(f) for f in futures]          # in point order, whatever finished first
         finally:
@@ -333,8 +448,7 @@ class RemoteGather:
             w["tasks"] += 1
             w["seconds"] += r["seconds"]
             w["bytes"] += r["bytes"]
-        self.report["bounce_tasks"] += len(outs)
-        return np.concatenate([r["out"] for r in outs]) if outs else np.empty((0, 8), np.float32)
+        return [r["out"] for r in outs]
 
     def close(self) -> None:
         self.client.cancel([f for f in (self.scene_f, self.atlas_f) if f is not None])
@@ -373,13 +487,15 @@ def cluster_client(workers: int | None = None, scheduler: str | None = None, con
     try:
         if workers is not None:
             # dask caps OpenMP/BLAS at one thread in worker processes, which halves Embree's speed
-            # here (measured): a task is meant to keep every core busy, so the workers keep the
-            # environment the user gave
+            # here (measured), and sets a malloc trim threshold that slows numpy (THREAD_CAPS): a
+            # task is meant to keep every core busy, so the workers keep the environment the user gave
             environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
                        if k not in THREAD_CAPS}
             with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+                # the scheduler's HTTP server on a free port: dask's default 8787 may be taken (by
+                # another cluster), and its warning would reach the CLI's stderr
                 cluster = distributed.LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
-                                                   dashboard_address=None, silence_logs=logging.CRITICAL)
+                                                   dashboard_address=":0", silence_logs=logging.CRITICAL)
             client = distributed.Client(cluster, timeout=connect_timeout)
             where = f"the local cluster of {workers} workers"
         else:

@@ -79,7 +79,11 @@ def test_local_cluster_cli_is_bit_identical(demo):
     local = json.loads((demo["local"] / "report.json").read_text())
     for key in ("pairs", "pairs_culled", "rays", "inside_rays", "samples", "invalid_samples", "tiles"):
         assert rep[key] == local[key], key
-    assert [r["lux_mean"] for r in rep["instances"]] == [r["lux_mean"] for r in local["instances"]]
+    # every per-instance figure, the area-weighted ones included (texel areas come from the workers)
+    assert rep["instances"] == local["instances"]
+    assert all("areas" in w["stages"] for w in d["workers"].values())
+    # the demo's maps are one band each: every instance is finished on a worker
+    assert d["finished_on_workers"] == len(rep["instances"])
     # bounces: one pass over the cluster a bounce, gathering over the merged maps
     rep = _bake(demo["scene"], root / "w2_bounce", "--workers", 2, *BOUNCE)
     _assert_same_exrs(demo["local_bounce"], root / "w2_bounce")
@@ -170,7 +174,7 @@ def test_worker_killed_mid_bake_gives_identical_output(demo, tmp_path):
 
     settings = BakeSettings(texel_density=8.0, previews=False, viewer=False)
     scene = load_scene(demo["scene"])
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
                                   silence_logs=50) as cluster, distributed.Client(cluster) as client:
         pids = client.run(os.getpid)
         bar = _KillingBar(pids.values())
@@ -229,14 +233,43 @@ def test_workers_without_the_package_are_named():
         check_workers(FakeClient({"tcp://a:1": "0.0.1"}))
 
 
-def test_calculation_grids_on_a_cluster_equal_the_local_grids(demo):
-    # the direct maps come from the workers, the grid points are lit on the client with its own
-    # BVH and device: both must give the local bake's numbers exactly
+@pytest.mark.parametrize("bounces", [[], BOUNCE], ids=["direct", "bounces"])
+def test_calculation_grids_on_a_cluster_equal_the_local_grids(demo, bounces):
+    # the grid points are split into tasks lit (and, with bounces, gathered) on the workers:
+    # their files must equal the local bake's byte for byte
     root = demo["root"]
-    grid = ["--work-plane", "0.8", "--grid-spacing", "0.5"]
-    local = _bake(demo["scene"], root / "grid_local", *grid)
-    dist = _bake(demo["scene"], root / "grid_w2", "--workers", 2, *grid)
-    _assert_same_exrs(root / "grid_local", root / "grid_w2")
+    tag = "bounce" if bounces else "direct"
+    grid = ["--work-plane", "0.8", "--grid-spacing", "0.25", *bounces]
+    local = _bake(demo["scene"], root / f"grid_local_{tag}", *grid)
+    dist = _bake(demo["scene"], root / f"grid_w2_{tag}", "--workers", 2, *grid)
+    _assert_same_exrs(root / f"grid_local_{tag}", root / f"grid_w2_{tag}")
+    assert dist["distributed"]["grid_tasks"] > 1          # 357 points in several tasks
     assert local["grids"] and [g["lux_avg"] for g in dist["grids"]] == [g["lux_avg"] for g in local["grids"]]
-    a = (root / "grid_local" / "grids" / "work_plane.csv").read_text()
-    assert a == (root / "grid_w2" / "grids" / "work_plane.csv").read_text() and a.count("\n") > 4
+    assert local["grids"][0]["light"] == ("direct+indirect" if bounces else "direct")
+    for suffix in (".csv", ".exr"):
+        a = (root / f"grid_local_{tag}" / "grids" / f"work_plane{suffix}").read_bytes()
+        assert a == (root / f"grid_w2_{tag}" / "grids" / f"work_plane{suffix}").read_bytes()
+    assert a and (root / f"grid_local_{tag}" / "grids" / "work_plane.csv").read_text().count("\n") > 4
+
+
+def test_an_instance_split_over_tasks_equals_the_local_bake():
+    """A map whose bands span several tasks is joined and finished on the client (rows and texel
+    areas by row range), one in a single task on a worker: both equal the local bake's bit for bit."""
+    from bake_helpers import instance, light, scene, unit_uv_quad
+    from ies_bake import BakeSettings, bake
+    from ies_bake.photometry import isotropic_profile
+
+    big = instance(unit_uv_quad("floor", (-2, 0, 2), (4, 0, 0), (0, 0, -4)), node=0)
+    small = instance(unit_uv_quad("tile", (-0.1, 0, -1.9), (0.2, 0, 0), (0, 0.2, 0)), node=1)
+    sc = scene([big, small], [light(isotropic_profile(300.0), (0.3, 1.5, 0.2))])
+    # the floor 128^2 texels in bands of 8 rows, the tile one band of its own
+    settings = BakeSettings(texel_density=32, min_size=16, samples=2, tile_size=4096, previews=False, viewer=False)
+    local = bake(sc, settings)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                  silence_logs=50) as cluster, distributed.Client(cluster) as client:
+        dist = bake(sc, settings, client=client)
+    d = dist.report["distributed"]
+    assert d["tasks"] > 2 and 0 < d["finished_on_workers"] < len(sc.instances)
+    for a, b in zip(local.instances, dist.instances):
+        assert np.array_equal(a.irradiance, b.irradiance) and np.array_equal(a.coverage, b.coverage), a.name
+        assert a.stats == b.stats, a.name

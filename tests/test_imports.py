@@ -101,6 +101,6 @@ def test_default_bake_skips_the_server_the_bounces_and_the_uv_generator(tmp_path
     mods = _full_modules_after(code)
     assert (out / "index.html").is_file() and (out / "report.html").is_file()
     assert {"ies_bake.outputs.viewer", "ies_bake.outputs.preview", "PIL"} <= mods
-    unused = {"http.server", "webbrowser", "secrets", "hmac", "ies_bake.indirect", "ies_bake.indirect.gather",
+    unused = {"http.server", "webbrowser", "secrets", "hmac", "ies_bake.indirect.maps", "ies_bake.indirect.gather",
               "ies_bake.scene.uvgen", "ies_bake.outputs.serve", "xatlas"}
     assert not unused & mods, sorted(unused & mods)

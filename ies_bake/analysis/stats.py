@@ -140,12 +140,17 @@ def _corner_codes(t, xy, orient, c0, r0, rows, cols) -> np.ndarray:
     return code
 
 
-def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = None) -> np.ndarray:
+def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = None, rows=None) -> np.ndarray:
     """(H, W) float64 world area, m^2, of each texel's part of the instance: every triangle's UV
     image clipped exactly to each texel square it touches (float64 polygon clipping), times its
-    world / UV area ratio. Texels with ``coverage`` (H, W) 0 (every sample buried, or none) get 0."""
+    world / UV area ratio. Texels with ``coverage`` (H, W) 0 (every sample buried, or none) get 0.
+
+    rows : (R0, R1) for only texel rows R0..R1-1, as (R1 - R0, W), bit-identical to those rows
+           of the whole map (the same pairs summed in the same order and chunks), so that row
+           bands computed apart (ies_bake.distributed) join into the whole map's areas."""
     n = width * height
-    area = np.zeros(n)
+    R0, R1 = (0, height) if rows is None else (int(rows[0]), int(rows[1]))
+    area = np.zeros((R1 - R0) * width)
     uv = np.asarray(inst.uvs, np.float64)[np.asarray(inst.triangles).astype(np.int64)]
     ratio = triangle_ratios(inst)
     xy = uv * np.array([width, height], np.float64)         # texel units
@@ -167,6 +172,12 @@ def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = Non
         b = max(a + 1, int(np.searchsorted(ends, base + (1 << 18), side="right")))
         t = tris[a:b]
         cnt = per[a:b]
+        if rows is not None:      # only triangles whose boxes meet rows R0..R1-1; their pairs keep their order
+            keep = (r1[t] > R0) & (r0[t] < R1)
+            t, cnt = t[keep], cnt[keep]
+            if not t.size:
+                a = b
+                continue
         tri_r, row, entry, col = _grid(t, r0, c0, r1 - r0, c1 - c0)
         tri, row = tri_r[entry], row[entry]
         # Most pairs need no clipping: the texel square lies inside the triangle (all four corners
@@ -176,6 +187,9 @@ def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = Non
         code = _corner_codes(t, xy, orient, c0, r0, r1 - r0 + 1, c1 - c0 + 1)
         stride = (c1 - c0 + 1)[tri]
         first = np.repeat(np.cumsum(corners[t]) - corners[t], cnt) + (row - r0[tri]) * stride + (col - c0[tri])
+        if rows is not None:
+            sel = (row >= R0) & (row < R1)
+            tri, row, col, first, stride = tri[sel], row[sel], col[sel], first[sel], stride[sel]
         both = code[first] & code[first + 1] & code[first + stride] & code[first + stride + 1]
         inside_all = (both & _INSIDE_ALL) == _INSIDE_ALL
         outside_any = (both & _OUTSIDE_ANY) != 0
@@ -189,11 +203,12 @@ def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = Non
             for axis, lim, below in ((0, ce + 1.0, True), (0, ce, False), (1, re + 1.0, True), (1, re, False)):
                 xs, ys, count = _clip(xs, ys, count, axis, lim, below)
             part[edge] = _polygon_areas(xs, ys, count)
-        area += np.bincount(row * width + col, part / n * ratio[tri], n)      # UV units^2 x m^2 per UV unit^2
+        # UV units^2 x m^2 per UV unit^2
+        area += np.bincount((row - R0) * width + col, part / n * ratio[tri], area.shape[0])
         a = b
     if coverage is not None:
-        area[np.asarray(coverage).reshape(n) <= 0] = 0.0
-    return area.reshape(height, width)
+        area[np.asarray(coverage).reshape(-1)[R0 * width:R1 * width] <= 0] = 0.0
+    return area.reshape(R1 - R0, width)
 
 
 def area_stats(rgb: np.ndarray, coverage: np.ndarray, area: np.ndarray) -> dict:

@@ -9,6 +9,14 @@ Kernels: ``kernels/bounce.cl`` (host side ``ies_bake.device.bounce``, twin ``ies
 """
 from __future__ import annotations
 
-from .gather import gather_indirect
-
 __all__ = ["gather_indirect"]
+
+
+def __getattr__(name):
+    # the gather (and the materials and textures behind it) loads only when bounces are baked:
+    # analysis.grids needs just .qmc's keys
+    if name == "gather_indirect":
+        from .gather import gather_indirect
+
+        return gather_indirect
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -141,7 +141,7 @@ def gather_offset(vis, shadow_bias: float | None) -> float:
 
 
 def gather_indirect(scene, results, settings, vis, runner, eps: float | None, stages, *, surface_maps=None,
-                    remote=None, groups=()) -> dict:
+                    remote=None, groups=(), points=None) -> dict:
     """Add ``settings.bounces`` bounces to the direct ``results`` (list of InstanceResult, in
     scene order) in place: ``irradiance`` becomes the total, ``layers`` gets ``direct`` and
     ``indirect`` (lux), ``stats`` the total's lux figures plus ``indirect_share`` (indirect over
@@ -153,7 +153,10 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
     :func:`gather_offset`. remote : None, or an object whose ``set_atlas(info, atlas)`` takes each
     bounce's radiosity atlas and ``gather(pos, geo, keys, bounce, eps)`` returns the (n, 8) records
     of :meth:`gather` for those points, computed elsewhere by the same code (ies_bake.distributed:
-    one pass over the cluster a bounce).
+    one pass over the cluster a bounce). points : None, or extra gather points gathered at every
+    bounce against the same atlas as the texels (calculation grids: analysis.grids.GridGather):
+    ``pos``, ``geo``, ``keys`` as :meth:`gather` takes them, and ``add(records)`` called with each
+    bounce's (n, 8) records of the total (not of the groups).
 
     groups : light group names whose direct share each result holds as layer ``group.<name>``:
     each group's bounces are gathered from its own radiosity over the same rays, taps and usable
@@ -253,6 +256,9 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
                 del atlas, group_atlases
             with stages("gather"):
                 coarse = [run(it.pts.pos, it.pts.geo, point_keys(2 * i, it.pts.pix), k) for i, it in enumerate(insts)]
+                if points is not None and points.pos.shape[0]:
+                    recs = run(points.pos, points.geo, points.keys, k)
+                    points.add(recs[0] if ng else recs)
             coarse_groups = [None] * len(insts)
             if ng:          # (1 + G, n, 8): the total first
                 coarse_groups = [c[1:] for c in coarse]
