@@ -5,10 +5,12 @@
             split into tiles at texel boundaries
           per tile, the samples uploaded once and every (L, k) array kept on the device:
           --inside_rays kernel + Embree closest hit + inside_votes kernel--> valid samples
-            (buried samples excluded, as Bakery/Lightmass do; visibility.inside is the rule)
+            (buried samples excluded, as Bakery/Lightmass do; visibility.inside is the rule;
+            samples culling.py proves outside cast no rays)
           --contribution kernel--> (L, k) unshadowed lux per unit multiplier, 0 if invalid
           --count_pairs kernel--> zero pairs culled (back-facing, zero candela, invalid sample;
-            dark lights never packed), the rest placed by a host prefix sum
+            dark lights never packed) and pairs exact culling proved unoccluded (culling.py:
+            per block of texels and light), the rest placed by a host prefix sum
           --compact_pairs + shadow_rays kernels, Embree occlusion--> occluded pairs zeroed by
             the tracing threads in the mapped contribution, in batches of rays
           --accumulate kernel--> per-texel mean RGB lux, coverage from sample weights
@@ -35,6 +37,7 @@ from .device.pack import pack_lights
 from .device.runner import pooled_runner
 from .analysis.grids import bake_grids
 from .analysis.stats import surface_stats
+from .culling import Blocks, ExactCuller
 from .indirect import gather_indirect
 from .layout import bands, lightmap_size, tiles
 from .errors import BakeError
@@ -106,7 +109,10 @@ class TileRun:
     on_lightmap: object | None = None     # callable(InstanceResult, info) -> InstanceResult, see bake()
     light_info: dict = field(default_factory=dict)    # {"lights": report light list, "uv_set": int}
     totals: dict = field(default_factory=lambda: {"pairs": 0, "pairs_culled": 0, "rays": 0, "inside_rays": 0,
-                                                  "samples": 0, "invalid_samples": 0, "tiles": 0})
+                                                  "samples": 0, "invalid_samples": 0, "tiles": 0,
+                                                  "rays_saved_by_exact_culling": 0,
+                                                  "inside_samples_skipped": 0})
+    culler: object | None = None      # ies_bake.culling.ExactCuller, or None (settings.exact_culling off)
 
     def __post_init__(self):
         # Ray arrays reused by every tile (and, with a pooled OpenCL runner, by later bakes):
@@ -208,23 +214,40 @@ def _bake_tile(run: TileRun, tex, a: int, b: int, starts: np.ndarray, lm: Lightm
     pixel, weight = tex.pixel[a:b], tex.weight[a:b]
     k = b - a
     counts["samples"] += k
+    mags = lm.magnitudes[tex.triangle[a:b]]
     with stages("contribution"):
-        backend.load_samples(pos, nrm, geo, lm.magnitudes[tex.triangle[a:b]])
+        backend.load_samples(pos, nrm, geo, mags)
+    blocks = None
+    if run.culler is not None and run.culler.enabled:
+        with stages("exact_cull"):
+            blocks = Blocks(pos, geo, pixel, lm.W, mags, run.shadow_bias)
     if settings.inside_rays > 0 and vis is not None:
+        skip = None
+        if blocks is not None:
+            with stages("exact_cull"):
+                skip = run.culler.inside_skip(blocks, settings.inside_rays, vis.parallel)[blocks.of]
+            totals["inside_samples_skipped"] += int(skip.sum())
         with stages("inside"):
             before = vis.rays_traced
-            valid = ~backend.inside(vis, settings.inside_rays, out=run.ray_bufs[:2])
+            valid = ~backend.inside(vis, settings.inside_rays, out=run.ray_bufs[:2], skip=skip)
         totals["inside_rays"] += vis.rays_traced - before
     else:
         valid = np.ones(k, bool)
     counts["invalid"] += int(k - valid.sum())
     with stages("contribution"):
         backend.contribution(valid=valid, host=False)
+    exact = None
+    if blocks is not None and settings.shadows:
+        with stages("exact_cull"):
+            exact = (blocks.of, run.culler.clear_pairs(blocks, backend.pack.position, vis.parallel))
     with stages("cull"):
-        ends = backend.cull()      # rays per block of pairs, running total; culled pairs get none
+        # rays per block of pairs, running total: zero pairs, and pairs proven unoccluded, get none
+        ends = backend.cull(exact)
     n_rays = int(ends[-1]) if ends.shape[0] else 0
+    saved = backend.rays_saved if exact is not None else 0
     totals["pairs"] += L * k
-    totals["pairs_culled"] += L * k - n_rays
+    totals["pairs_culled"] += L * k - n_rays - saved
+    totals["rays_saved_by_exact_culling"] += saved
     if settings.shadows and n_rays:
         b0, done = 0, 0
         while b0 < ends.shape[0]:
@@ -382,6 +405,9 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
                    tile_limit(settings, L), stages,
                    shared_bar if shared_bar is not None else bar, hand_on,
                    {"lights": light_info, "uv_set": int(scene.uv_set)})
+        if vis is not None and settings.exact_culling:
+            with stages("exact_cull"):
+                run.culler = ExactCuller(vis)
         cluster = remote = None
         if tasks is None:
             results = _bake_bands(run, scene, sizes, itertools.chain([first] if first else [], band_source))

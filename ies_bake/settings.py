@@ -48,6 +48,11 @@ class BakeSettings:
           n/2 closest-hit rays per sample. The default 6 (three opposite pairs) classifies the
           demo's samples exactly as a 32-ray vote does and all but 5 of the benchmark room's
           708,892.
+      exact_culling : bool
+          Skip the rays whose answer is proven in advance (ies_bake.culling): a block of texels
+          on an axis-aligned surface traces no shadow rays to a light that no triangle can
+          block, and no inside-test rays where no back face can be reached. The lightmaps are
+          bit-identical either way; False traces every ray (the reference path).
       shadows : bool
           Trace Embree occlusion rays. False gives unshadowed direct irradiance.
       shadow_bias : float or None
@@ -133,6 +138,7 @@ class BakeSettings:
     padding: int = 2
     samples: int = 2
     inside_rays: int = 6
+    exact_culling: bool = True
     shadows: bool = True
     shadow_bias: float | None = None
     device: str = "auto"

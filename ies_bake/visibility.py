@@ -221,16 +221,21 @@ def _check_rays(origins, directions, tfar=None):
     return o, d, t
 
 
-def majority_inside(n: int, n_rays: int, back_hits) -> np.ndarray:
+def majority_inside(n: int, n_rays: int, back_hits, skip=None) -> np.ndarray:
     """The inside rule of :meth:`_Visibility.inside` in two passes, (n,) bool: inside iff more than
     ``n_rays / 2`` of a sample's rays hit a back face. ``back_hits(idx, j0, j1)`` returns the
     back-face hit counts (len(idx),) of rays j0 .. j1 - 1 of the direction set for samples ``idx``
     (int64). The first ceil(n_rays / 2) rays are cast for every sample; a sample with no back-face
     hit among them cannot reach the majority, so only the others cast the rest. Exactly equivalent
-    to casting every ray, and most samples stop after the first pass."""
+    to casting every ray, and most samples stop after the first pass. ``skip`` : optional (n,)
+    bool, samples proven to get no back-face hit in the first pass (ies_bake.culling.inside_skip):
+    they cast nothing and are outside, as casting would decide."""
     first = (n_rays + 1) // 2
     all_idx = np.arange(n)
-    backs = np.asarray(back_hits(all_idx, 0, first), np.int64)
+    backs = np.zeros(n, np.int64)
+    cast = all_idx if skip is None else all_idx[~np.asarray(skip, bool)]
+    if cast.size:
+        backs[cast] = np.asarray(back_hits(cast, 0, first), np.int64)
     more = all_idx[backs > 0]
     if first < n_rays and more.size:
         backs[more] += np.asarray(back_hits(more, first, n_rays), np.int64)
@@ -332,7 +337,7 @@ class _Visibility:
         return out
 
     def inside(self, origins, normals, n_rays: int, *, magnitudes=None,
-               offset: float | None = None) -> np.ndarray:
+               offset: float | None = None, skip=None) -> np.ndarray:
         """Which samples are buried inside geometry. (n,) bool.
 
         origins : (n, 3) metres, scene frame, sample positions; normals : (n, 3) unit normals of
@@ -352,7 +357,8 @@ class _Visibility:
         This is the back-face test of Unity's "backface tolerance", Bakery and Godot's
         LightmapperRD. Deterministic (no randomness).
 
-        Two passes, exactly equivalent to casting every ray (:func:`majority_inside`). The
+        Two passes, exactly equivalent to casting every ray (:func:`majority_inside`; ``skip``
+        as there). The
         OpenCL backend builds and scores the same rays in kernels
         (``irradiance.OpenCLBackend.inside``); this is its numpy twin.
         """
@@ -405,7 +411,7 @@ class _Visibility:
             self.rays_traced += idx.shape[0] * m
             return counts
 
-        result[:] = majority_inside(n, n_rays, lambda idx, j0, j1: back_hits(idx, local[j0:j1]))
+        result[:] = majority_inside(n, n_rays, lambda idx, j0, j1: back_hits(idx, local[j0:j1]), skip)
         return result
 
     # -- helpers ------------------------------------------------------------------------------

@@ -236,30 +236,50 @@ kernel void shadow_rays(const int n_pairs, const int n_samples, const float bias
 }
 
 /* Culling on the device: the number of positive (light, sample) pairs in each block of ``block``
- * consecutive light-major pairs. The host's exclusive scan of these counts places each block's
- * rays, so culling and ray building never go through a host-side index list. */
-kernel void count_pairs(const int n_pairs, const int block,
+ * consecutive light-major pairs that still need a shadow ray, and of those that do not because
+ * exact culling proved the pair's (light, sample block) unoccluded: clear[l * n_blocks +
+ * block_of[s]] != 0 (see ies_bake/culling.py; all zeros when it is off). The host's exclusive
+ * scan of the counts places each block's rays, so culling and ray building never go through a
+ * host-side index list. */
+kernel void count_pairs(const int n_pairs, const int block, const int n_samples, const int n_blocks,
                         global const float *contrib,    /* (L * k) */
-                        global int *counts)             /* (ceil(L * k / block)) */
+                        global const int *block_of,     /* (k) exact-culling block of each sample */
+                        global const uchar *clear,      /* (L, n_blocks) proven unoccluded */
+                        global int *counts,             /* (ceil(L * k / block)) rays */
+                        global int *saved)              /* (ceil(L * k / block)) rays not needed */
 {
     int b = get_global_id(0);
     int p0 = b * block;
     if (p0 >= n_pairs)
         return;
     int p1 = min(p0 + block, n_pairs);
-    int c = 0;
-    for (int p = p0; p < p1; ++p)
-        c += contrib[p] > 0.0f ? 1 : 0;
+    int l = p0 / n_samples;
+    int s = p0 - l * n_samples;
+    int c = 0, kept = 0;
+    for (int p = p0; p < p1; ++p) {
+        int positive = contrib[p] > 0.0f ? 1 : 0;
+        int proven = clear[l * n_blocks + block_of[s]] != 0 ? 1 : 0;
+        c += positive & (1 - proven);
+        kept += positive & proven;
+        if (++s == n_samples) {
+            s = 0;
+            ++l;
+        }
+    }
     counts[b] = c;
+    saved[b] = kept;
 }
 
-/* The positive pairs of blocks b0 .. b0 + n_blocks - 1, in pair order: block b's pair indices go
- * to code[base[b] - first ...]. One work-item per block; the rays are then built from ``code`` by
+/* The pairs of blocks b0 .. b0 + n_blocks - 1 that need a ray (positive and not proven
+ * unoccluded, as counted by count_pairs), in pair order: block b's pair indices go to
+ * code[base[b] - first ...]. One work-item per block; the rays are then built from ``code`` by
  * shadow_rays, whose one-ray-per-work-item loop vectorises (building rays here, behind the
  * data-dependent branch, measured 2.5x slower). */
 kernel void compact_pairs(const int b0, const int n_blocks, const int block, const int n_pairs,
-                          const int first,
+                          const int first, const int n_samples, const int n_cull_blocks,
                           global const float *contrib,  /* (L * k) */
+                          global const int *block_of,   /* (k) */
+                          global const uchar *clear,    /* (L, n_cull_blocks) */
                           global const int *base,       /* (ceil(L * k / block)) exclusive scan */
                           global int *code)             /* (rays of the blocks) */
 {
@@ -270,9 +290,15 @@ kernel void compact_pairs(const int b0, const int n_blocks, const int block, con
     int p0 = b * block;
     int p1 = min(p0 + block, n_pairs);
     int q = base[b] - first;
+    int l = p0 / n_samples;
+    int s = p0 - l * n_samples;
     for (int p = p0; p < p1; ++p) {
-        if (contrib[p] > 0.0f)
+        if (contrib[p] > 0.0f && clear[l * n_cull_blocks + block_of[s]] == 0)
             code[q++] = p;
+        if (++s == n_samples) {
+            s = 0;
+            ++l;
+        }
     }
 }
 

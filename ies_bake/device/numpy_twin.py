@@ -4,7 +4,8 @@ Used by the tests to hold the kernels to stated tolerances and by ``--device num
 written independently of the kernel source, from the same definitions:
 
     contribution[l, s] = I_l(light_from_world_l (p_s - x_l)/r) * max(0, n_s . d) / r^2  (0 if not valid)
-    cull / block_rays: the positive pairs in light-major order, counted per PAIR_BLOCK block
+    cull / block_rays: the positive pairs in light-major order, counted per PAIR_BLOCK block, less
+                those exact culling proved unoccluded (clear[l, block_of[s]])
     shadow ray: o = visibility.offset_ray_origin(p, position_error(p, mag), n_g, x - p, bias),
                 direction (x - o)/|x - o|, tfar = |x - o| - (bias or visibility.end_offset(x))
     accumulate[t] = sum over valid s in t of sum_l contrib[l, s] * rgb_l, divided by the valid count;
@@ -27,6 +28,8 @@ class NumpyBackend:
     def __init__(self, pack):
         self.pack = pack
         self._k = 0
+        self._exact = None
+        self.rays_saved = 0
 
     @property
     def description(self) -> dict:
@@ -64,18 +67,30 @@ class NumpyBackend:
             out[:, ~np.asarray(valid, bool)] = 0.0
         return out
 
-    def cull(self):
+    def _needs_ray(self):
+        """(L * k,) bool: positive pairs not proven unoccluded by the last cull's ``exact``."""
         flat = self._c.reshape(-1)
-        nb = -(-flat.shape[0] // PAIR_BLOCK)
+        positive = flat > 0
+        if self._exact is None:
+            return positive, positive & False
+        block_of, clear = self._exact
+        proven = np.asarray(clear, bool)[:, np.asarray(block_of, np.int64)].reshape(-1)
+        return positive & ~proven, positive & proven
+
+    def cull(self, exact=None):
+        self._exact = exact
+        need, proven = self._needs_ray()
+        self.rays_saved = int(proven.sum())
+        nb = -(-need.shape[0] // PAIR_BLOCK)
         pos = np.zeros(nb * PAIR_BLOCK, np.int64)
-        pos[:flat.shape[0]] = flat > 0
+        pos[:need.shape[0]] = need
         self._ends = np.cumsum(pos.reshape(nb, PAIR_BLOCK).sum(axis=1))
         return self._ends
 
     def block_rays(self, b0, b1, bias=0.0, out=None):
-        flat = self._c.reshape(-1)
-        p0, p1 = b0 * PAIR_BLOCK, min(b1 * PAIR_BLOCK, flat.shape[0])
-        codes = (np.flatnonzero(flat[p0:p1] > 0) + p0).astype(np.int32)
+        need, _ = self._needs_ray()
+        p0, p1 = b0 * PAIR_BLOCK, min(b1 * PAIR_BLOCK, need.shape[0])
+        codes = (np.flatnonzero(need[p0:p1]) + p0).astype(np.int32)
         org, dirs, tfar = self.shadow_rays(codes, bias)
         if out is None:
             return codes, org, dirs, tfar
@@ -114,9 +129,9 @@ class NumpyBackend:
             v[...] = r
         return views
 
-    def inside(self, vis, n_rays, out=None):
+    def inside(self, vis, n_rays, out=None, skip=None):
         """Buried loaded samples, (k,) bool: ``vis.inside`` itself (the rule's definition)."""
-        return vis.inside(self._pos32, self._geo32, n_rays, magnitudes=self._mag)
+        return vis.inside(self._pos32, self._geo32, n_rays, magnitudes=self._mag, skip=skip)
 
     def accumulate(self, start, valid, contrib=None, weight=None):
         contrib = self._c if contrib is None else contrib

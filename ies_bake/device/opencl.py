@@ -4,7 +4,8 @@ The kernels (``kernels/irradiance.cl``), in the order of the per-tile pipeline i
 
     inside_rays, inside_votes   the buried-sample test's rays and back-face votes (Embree traces)
     contribution   (L, k) unshadowed lux per unit multiplier: I(w) max(0, n.d) / r^2
-    count_pairs, compact_pairs  culling: the positive pairs per block, then their codes in order
+    count_pairs, compact_pairs  culling: the pairs that need a ray per block (positive, not proven
+                   unoccluded by ies_bake.culling), then their codes in order
     shadow_rays    origins / directions / tfar for the (light, sample) pairs that survived culling
     accumulate     per-texel mean over valid samples of sum_l contrib * multiplier * colour
 
@@ -43,6 +44,8 @@ class OpenCLBackend:
         self._cbuf = None                # device buffer of the last contribution
         self._ends = np.zeros(0, np.int64)
         self._base = None
+        self._exact = None               # (block_of, clear) buffers and block count of the last cull
+        self.rays_saved = 0              # positive pairs of the last cull proven unoccluded
         # inside test: the hemisphere direction set (n_rays, buffer) and the face normals of the
         # visibility object last used (vis, buffer), uploaded once
         self._inside_dirs = None
@@ -130,23 +133,38 @@ class OpenCLBackend:
         self._contrib = (arr, self._cbuf)
         return arr
 
-    def cull(self) -> np.ndarray:
-        """Positive pairs of the last contribution per block of :data:`PAIR_BLOCK` consecutive
-        light-major pairs, counted on the device: returns their running total (nb,) int64, i.e.
-        ends[b] = shadow rays of blocks 0..b; the rays of blocks [b0, b1) are then built by
-        :meth:`block_rays` in pair order. Culled pairs (zero contribution: back-facing, zero
-        candela, invalid sample) never get a ray."""
+    def cull(self, exact=None) -> np.ndarray:
+        """Pairs of the last contribution that need a shadow ray, per block of :data:`PAIR_BLOCK`
+        consecutive light-major pairs, counted on the device: returns their running total (nb,)
+        int64, i.e. ends[b] = shadow rays of blocks 0..b; the rays of blocks [b0, b1) are then
+        built by :meth:`block_rays` in pair order. Culled pairs (zero contribution: back-facing,
+        zero candela, invalid sample) never get a ray, nor do the positive pairs that exact
+        culling proved unoccluded: ``exact`` = (block_of (k,) int32, clear (L, nb) bool) from
+        ies_bake.culling, or None; their count is left in :attr:`rays_saved`."""
         r = self.runner
-        n = self._k * self.pack.count
+        k, L = self._k, self.pack.count
+        n = k * L
         nb = -(-n // PAIR_BLOCK)
         self._release_contrib()                  # the device reads the pairs from here on
+        self.rays_saved = 0
         if nb == 0 or self._cbuf is None:
             self._ends = np.zeros(0, np.int64)
             return self._ends
+        if exact is None:          # one code path: every sample in block 0, nothing proven
+            block_of, clear = np.zeros(k, np.int32), np.zeros((L, 1), np.uint8)
+        else:
+            block_of, clear = np.asarray(exact[0], np.int32), np.asarray(exact[1]).view(np.uint8)
+        self._exact = (r.upload("cull_block_of", block_of), r.upload("cull_clear", clear), int(clear.shape[1]))
         counts = np.empty(nb, np.int32)
+        saved = np.empty(nb, np.int32)
         cbuf = r.scratch("counts", counts.nbytes)
-        r.launch("count_pairs", nb, np.int32(n), np.int32(PAIR_BLOCK), self._cbuf, cbuf)
+        sbuf = r.scratch("saved", saved.nbytes)
+        r.launch("count_pairs", nb, np.int32(n), np.int32(PAIR_BLOCK), np.int32(k), np.int32(self._exact[2]),
+                 self._cbuf, self._exact[0], self._exact[1], cbuf, sbuf)
         r.read(cbuf, counts)
+        if exact is not None:
+            r.read(sbuf, saved)
+            self.rays_saved = int(saved.sum(dtype=np.int64))
         ends = np.cumsum(counts, dtype=np.int64)
         self._base = r.upload("ray_base", (ends - counts).astype(np.int32))
         self._ends = ends
@@ -171,8 +189,10 @@ class OpenCLBackend:
             out = (r.host_array("ray_org", 3 * n, np.float32), r.host_array("ray_dir", 3 * n, np.float32),
                    r.host_array("ray_tfar", n, np.float32), r.host_array("ray_code", n, np.int32))
         bufs = [self._host_buffer(a) for a in out]
+        block_of, clear, n_cull = self._exact
         r.launch("compact_pairs", b1 - b0, np.int32(b0), np.int32(b1 - b0), np.int32(PAIR_BLOCK),
-                 np.int32(k * self.pack.count), np.int32(first), self._cbuf, self._base, bufs[3])
+                 np.int32(k * self.pack.count), np.int32(first), np.int32(k), np.int32(n_cull), self._cbuf,
+                 block_of, clear, self._base, bufs[3])
         r.launch("shadow_rays", n, np.int32(n), np.int32(k), np.float32(bias or 0.0), bufs[3], self._pos,
                  self._geo, self._mag, self._light_pos, *bufs[:3])
         org, dirs, tfar, codes = self._map_rays(bufs, n, 2, dtypes=(np.float32,) * 3 + (np.int32,))
@@ -213,14 +233,15 @@ class OpenCLBackend:
             return r.read(bufs[0], org3).T, r.read(bufs[1], dirs3).T, r.read(bufs[2], tfar)
         return self._map_rays(bufs, n, 2)
 
-    def inside(self, vis, n_rays: int, out=None) -> np.ndarray:
+    def inside(self, vis, n_rays: int, out=None, skip=None) -> np.ndarray:
         """Which loaded samples are buried in geometry, (k,) bool: the rule and direction set of
         ``vis.inside`` (visibility.py, the numpy twin), with rays built and back-face votes
         counted in kernels and only the tracing left to ``vis`` (Embree closest hit).
 
         vis : an EmbreeVisibility / BruteForceVisibility of the scene (origins are offset by each
         sample's own error bound, the inside offset, as ``vis.inside`` does); out : optional (origins, directions) float32 arrays of
-        (c, 3) rays each to build rays into (zero-copy), as for :meth:`shadow_rays`.
+        (c, 3) rays each to build rays into (zero-copy), as for :meth:`shadow_rays`; skip :
+        optional (k,) bool, samples proven outside (visibility.majority_inside).
         """
         r, k, n_rays = self.runner, self._k, int(n_rays)
         if n_rays < 1:
@@ -256,7 +277,7 @@ class OpenCLBackend:
                 r.read(votes, counts[a:a + n_sel])
             return counts
 
-        return majority_inside(k, n_rays, back_hits)
+        return majority_inside(k, n_rays, back_hits, skip)
 
     def _map_rays(self, bufs, n: int, vectors: int, dtypes=None) -> tuple:
         """Map ray buffers for the host (read) until the next kernel writes them: the first
