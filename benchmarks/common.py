@@ -28,8 +28,8 @@ SCHEMA_VERSION = 1
 #: Prefix of the one stdout line a child process answers with (anything else it prints is ignored).
 RESULT_TAG = "IES_BAKE_BENCH_RESULT "
 #: The bake's stage names, in report.json order (``seconds`` holds these, ``total`` and ``write``).
-STAGES = ("load", "profiles", "kernel_build", "bvh_build", "rasterise", "tiles", "inside", "contribution",
-          "cull", "shadow_rays", "trace", "accumulate", "dilate")
+STAGES = ("load", "profiles", "kernel_build", "bvh_build", "rasterise", "tiles", "exact_cull", "inside",
+          "contribution", "cull", "shadow_rays", "trace", "accumulate", "dilate")
 
 
 @dataclass(frozen=True)

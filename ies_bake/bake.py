@@ -112,9 +112,11 @@ class TileRun:
                                                   "samples": 0, "invalid_samples": 0, "tiles": 0,
                                                   "rays_saved_by_exact_culling": 0,
                                                   "inside_samples_skipped": 0})
-    culler: object | None = None      # ies_bake.culling.ExactCuller, or None (settings.exact_culling off)
+    culler: object | None = None      # ies_bake.culling.ExactCuller (built here when None), see exact_culling
 
     def __post_init__(self):
+        if self.culler is None and self.vis is not None and self.settings.exact_culling:
+            self.culler = ExactCuller(self.vis)     # (a distributed worker's run: built once per scene)
         # Ray arrays reused by every tile (and, with a pooled OpenCL runner, by later bakes):
         # fresh multi-megabyte arrays cost a page fault per 4 KiB.
         runner = getattr(self.backend, "runner", None)
@@ -291,7 +293,18 @@ def _stop_helper(helper: ThreadPoolExecutor, vis_state: dict) -> None:
 
 def _close_built(job) -> None:
     if not job.cancelled() and job.exception() is None:
-        job.result().close()
+        job.result()[0].close()
+
+
+def _visibility(scene, settings: BakeSettings):
+    """(EmbreeVisibility, ExactCuller or None): the helper thread's first job, so the occluder
+    groups of exact culling are built while the main thread prepares the kernels, like the BVH."""
+    vis = EmbreeVisibility(scene, threads=settings.threads)
+    try:
+        return vis, (ExactCuller(vis) if settings.exact_culling else None)
+    except BaseException:
+        vis.close()            # nobody else will: the job's result is the pair
+        raise
 
 
 def _check_lightmap_budget(scene, sizes, settings: BakeSettings) -> None:
@@ -347,7 +360,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
     # (see layout.bands). A stage's time is the main thread's wait for it, i.e. the part the
     # overlap did not hide.
     helper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ies_bake-helper")
-    vis_state: dict = {"job": None, "vis": None}
+    vis_state: dict = {"job": None, "vis": None, "culler": None}
     # ExitStack, not try/finally: the exception reaches pooled_runner, which then discards the
     # runner instead of pooling it. Callbacks run last-registered first, so the backend hands its
     # mappings back before the runner is released, and the helper is stopped last.
@@ -358,7 +371,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
     with ExitStack() as exits:
         exits.callback(_stop_helper, helper, vis_state)
         if (settings.shadows or settings.inside_rays > 0) and local:
-            vis_state["job"] = helper.submit(EmbreeVisibility, scene, threads=settings.threads)
+            vis_state["job"] = helper.submit(_visibility, scene, settings)
         with stages("profiles"):
             grid_cache: dict[int, object] = {}
 
@@ -387,7 +400,8 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
         vis = None
         if vis_state["job"] is not None:
             with stages("bvh_build"):
-                vis = vis_state["vis"] = vis_state["job"].result()
+                vis, vis_state["culler"] = vis_state["job"].result()
+                vis_state["vis"] = vis
 
         L = pack.count
         bar = None
@@ -404,10 +418,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
         run = TileRun(settings, backend, vis, float(settings.shadow_bias or 0.0), L,
                    tile_limit(settings, L), stages,
                    shared_bar if shared_bar is not None else bar, hand_on,
-                   {"lights": light_info, "uv_set": int(scene.uv_set)})
-        if vis is not None and settings.exact_culling:
-            with stages("exact_cull"):
-                run.culler = ExactCuller(vis)
+                   {"lights": light_info, "uv_set": int(scene.uv_set)}, culler=vis_state["culler"])
         cluster = remote = None
         if tasks is None:
             results = _bake_bands(run, scene, sizes, itertools.chain([first] if first else [], band_source))

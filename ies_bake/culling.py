@@ -63,6 +63,20 @@ REACH_MARGIN = 1e-5
 _CHUNK = 1 << 16
 
 
+def _group_bounds(tri, group, n: int):
+    """(n, 3) minima and maxima of the points ``tri`` (m, p, 3) by ``group`` (m,) in 0..n-1."""
+    lo, hi = np.full((n, 3), np.inf), np.full((n, 3), -np.inf)
+    if tri.shape[0] == 0:
+        return lo, hi
+    order = np.argsort(group, kind="stable")
+    g = group[order]
+    starts = np.flatnonzero(np.r_[True, g[1:] != g[:-1]])
+    t = tri[order]
+    lo[g[starts]] = np.minimum.reduceat(t.min(axis=1), starts, axis=0)
+    hi[g[starts]] = np.maximum.reduceat(t.max(axis=1), starts, axis=0)
+    return lo, hi
+
+
 class Blocks:
     """The blocks of one tile: ``of`` (k,) int32 block index per sample; per block ``lo``, ``hi``
     (nb, 3) float64 bounds of the ray origins (metres, scene frame; on the normal's axis the
@@ -163,32 +177,27 @@ class ExactCuller:
         gc = v[g, 0, gb]
         u_ax, w_ax = (gb + 1) % 3, (gb + 2) % 3
         gi = np.flatnonzero(g)
-        keys = np.stack([gb, gsign, gc.view(np.int64), ci[gi, u_ax], ci[gi, w_ax]], axis=1)
-        uk, inv = np.unique(keys, axis=0, return_inverse=True) if gi.size else (np.zeros((0, 5), np.int64),
-                                                                                 np.zeros(0, np.int64))
+        # one int64 key per triangle (the plane's rank among the distinct c values, axis, sign,
+        # cell) and 1-D uniques: np.unique over rows sorts far slower
+        _, c_rank = np.unique(gc, return_inverse=True)
+        cells = GROUP_CELLS * GROUP_CELLS
+        keys = (((c_rank.reshape(-1).astype(np.int64) * 3 + gb) * 2 + (gsign > 0)) * cells
+                + ci[gi, u_ax] * GROUP_CELLS + ci[gi, w_ax])
+        _, first, inv = np.unique(keys, return_index=True, return_inverse=True)
         inv = inv.reshape(-1)
-        ng = uk.shape[0]
-        self.g_axis = uk[:, 0].astype(np.int64)
-        self.g_sign = uk[:, 1].astype(np.float64)
-        self.g_c = uk[:, 2].copy().view(np.float64)
-        rlo = np.full((ng, 3), np.inf)
-        rhi = np.full((ng, 3), -np.inf)
-        np.minimum.at(rlo, inv, v[gi].min(axis=1))
-        np.maximum.at(rhi, inv, v[gi].max(axis=1))
-        self.g_lo, self.g_hi = rlo, rhi            # the axis-b components are c itself
+        ng = first.shape[0]
+        self.g_axis = gb[first].astype(np.int64)
+        self.g_sign = gsign[first].astype(np.float64)
+        self.g_c = gc[first].astype(np.float64)
+        self.g_lo, self.g_hi = _group_bounds(v[gi], inv, ng)      # the axis-b components are c itself
         # clusters: every other triangle, by 3-D cell of its centroid
         o = np.flatnonzero(~g)
         ckey = (ci[o, 0] * GROUP_CELLS + ci[o, 1]) * GROUP_CELLS + ci[o, 2]
-        uc, cinv = np.unique(ckey, return_inverse=True) if o.size else (np.zeros(0, np.int64), np.zeros(0, np.int64))
-        nc = uc.shape[0]
-        self.c_lo = np.full((nc, 3), np.inf)
-        self.c_hi = np.full((nc, 3), -np.inf)
-        np.minimum.at(self.c_lo, cinv, v[o].min(axis=1))
-        np.maximum.at(self.c_hi, cinv, v[o].max(axis=1))
-        self.c_nlo = np.full((nc, 3), np.inf)
-        self.c_nhi = np.full((nc, 3), -np.inf)
-        np.minimum.at(self.c_nlo, cinv, fn[o].astype(np.float64))
-        np.maximum.at(self.c_nhi, cinv, fn[o].astype(np.float64))
+        _, cinv = np.unique(ckey, return_inverse=True)
+        cinv = cinv.reshape(-1)
+        nc = int(cinv.max()) + 1 if o.size else 0
+        self.c_lo, self.c_hi = _group_bounds(v[o], cinv, nc)
+        self.c_nlo, self.c_nhi = _group_bounds(fn[o].astype(np.float64)[:, None, :], cinv, nc)
         self.groups, self.clusters = ng, nc
         self.enabled = 0 < ng + nc <= MAX_GROUPS
 

@@ -86,7 +86,10 @@ def test_shadow_rates_are_quotients_of_the_recorded_rays(run):
     assert sh["rays"] == e2e["rays"] == raw["rays"] > 0
     assert raw["mismatched_vs_bake"] == 0
     assert 0 < raw["occluded"] < raw["rays"]
-    assert e2e["rays"] == e2e["pairs"] - e2e["pairs_culled"]
+    assert e2e["rays"] == e2e["pairs"] - e2e["pairs_culled"] - e2e["rays_saved_by_exact_culling"]
+    # the reference bake traces every ray exact culling saved
+    assert e2e["reference"]["rays"] == e2e["rays"] + e2e["rays_saved_by_exact_culling"]
+    assert close(e2e["exact_culling_speedup"], e2e["reference"]["seconds_total"] / e2e["seconds_total"])
     assert raw["threads"] == sh["scene"]["threads"] >= 1
     assert close(raw["seconds"], statistics.median(raw["seconds_repeats"]))
     assert close(raw["rays_per_second"], raw["rays"] / raw["seconds"])
@@ -106,7 +109,8 @@ def test_inside_rays_recorded_and_retraced(run):
     assert ins["mismatched_vs_bake"] == 0
     # two-pass inside test: at least ceil(n/2) rays per sample, at most n
     n = bench.bake_settings().inside_rays
-    assert e2e["samples"] * ((n + 1) // 2) <= ins["rays"] <= e2e["samples"] * n
+    cast = e2e["samples"] - e2e["inside_samples_skipped"]       # the rest are proven outside
+    assert cast * ((n + 1) // 2) <= ins["rays"] <= cast * n
     assert close(ins["inside_vs_embree_ratio"], ins["raw_intersect_seconds"] / ins["bake_inside_seconds"])
     assert close(ins["bake_inside_rays_per_second"], ins["rays"] / e2e["stages"]["inside"])
 
@@ -173,7 +177,8 @@ def test_demo_culling(run):
     d, s = run[0]["demo"], run[0]["summary"]
     c = d["culling"]
     assert c["pairs_culled"] > 0                       # the demo has back-facing texel-light pairs
-    assert c["rays"] == c["pairs"] - c["pairs_culled"]
+    assert c["rays"] == c["pairs"] - c["pairs_culled"] - c["rays_saved_by_exact_culling"]
+    assert s["demo_rays_saved_by_exact_culling"] == c["rays_saved_by_exact_culling"]
     assert close(c["culled_fraction"], c["pairs_culled"] / c["pairs"])
     assert s["rays_saved_by_culling"] == c["pairs_culled"]
     assert s["rays_saved_by_culling_fraction"] == c["culled_fraction"]

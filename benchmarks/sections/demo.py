@@ -22,6 +22,7 @@ TARGETS = {
 SUMMARY_ROWS = [
     ("rays_saved_by_culling", "demo: rays not traced (culled pairs)", ""),
     ("rays_saved_by_culling_fraction", "demo: culled fraction of pairs", ""),
+    ("demo_rays_saved_by_exact_culling", "demo: rays proven unoccluded (exact culling)", ""),
     ("demo_cold_seconds", "`ies-bake demo`, cold", " s"),
     ("demo_warm_seconds", "`ies-bake demo`, warm", " s"),
 ]
@@ -42,7 +43,8 @@ def _demo_run(cache: str, work: Path, tag: str) -> dict:
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} exited {proc.returncode}: {proc.stderr.strip()[-2000:]}")
     rep = json.loads((out / "report.json").read_text())
-    keep = ("pairs", "pairs_culled", "rays", "inside_rays", "samples", "lights_culled")
+    keep = ("pairs", "pairs_culled", "rays", "inside_rays", "samples", "lights_culled",
+            "rays_saved_by_exact_culling", "inside_samples_skipped")
     return {"wall_seconds": wall, "stages": rep["seconds"], "kernel_seconds": rep.get("kernel_seconds", {}),
             **{k: rep[k] for k in keep}}
 
@@ -63,7 +65,9 @@ def bench_demo(mode: Mode) -> dict:
         raise RuntimeError("demo runs did different work: the bake is meant to be deterministic")
     culling = {"pairs": rep["pairs"], "pairs_culled": rep["pairs_culled"], "rays": rep["rays"],
                "culled_fraction": rep["pairs_culled"] / rep["pairs"] if rep["pairs"] else 0.0,
-               "lights_culled": rep["lights_culled"], "samples": rep["samples"]}
+               "lights_culled": rep["lights_culled"], "samples": rep["samples"],
+               "rays_saved_by_exact_culling": rep["rays_saved_by_exact_culling"],
+               "inside_samples_skipped": rep["inside_samples_skipped"]}
     return {"command": demo_command("OUT"), "culling": culling, "cold": cold, "warm": warm,
             "cold_seconds": median(c["wall_seconds"] for c in cold),
             "warm_seconds": median(c["wall_seconds"] for c in warm)}
@@ -79,6 +83,7 @@ def summary(res: dict) -> dict:
     return {
         "rays_saved_by_culling": demo["culling"]["pairs_culled"],
         "rays_saved_by_culling_fraction": demo["culling"]["culled_fraction"],
+        "demo_rays_saved_by_exact_culling": demo["culling"]["rays_saved_by_exact_culling"],
         "demo_cold_seconds": demo["cold_seconds"],
         "demo_warm_seconds": demo["warm_seconds"],
     }

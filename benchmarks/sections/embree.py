@@ -8,6 +8,7 @@ bakes with timed raw traces so that load from other processes hits both alike.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -27,8 +28,8 @@ KEYS = ("shadow", "inside", "end_to_end")
 SHADOW_STAGES = ("cull", "shadow_rays", "trace")
 #: name -> (operator, target, what it compares). ">=": measured must reach it; "<": stay under.
 TARGETS = {
-    "shadow_vs_embree_ratio": (">=", 0.8, "bake shadow-stage rays/s over raw Embree rays/s, same rays, same threads"),
-    "end_to_end_vs_embree_ratio": (">=", 0.7, "whole-bake texel-light pairs/s over raw Embree rays/s"),
+    "shadow_vs_embree_ratio": (">=", 0.9, "bake shadow-stage rays/s over raw Embree rays/s, same rays, same threads"),
+    "end_to_end_vs_embree_ratio": (">=", 0.8, "whole-bake texel-light pairs/s over raw Embree rays/s"),
 }
 #: (summary key, label, unit) rows of the table, in order.
 SUMMARY_ROWS = [
@@ -36,9 +37,15 @@ SUMMARY_ROWS = [
     ("raw_embree_cpu_utilisation", "  cores busy during raw trace (ideal: all)", ""),
     ("bake_shadow_rays_per_second", "bake shadow stage rays/s", "/s"),
     ("shadow_vs_embree_ratio", "shadow stage / raw Embree", "x"),
+    ("shadow_vs_embree_ratio_min", "  lowest of the repeats", "x"),
+    ("shadow_vs_embree_ratio_max", "  highest of the repeats", "x"),
     ("pairs_per_second", "end-to-end texel-light pairs/s", "/s"),
     ("samples_per_second", "end-to-end samples/s", "/s"),
     ("end_to_end_vs_embree_ratio", "end-to-end pairs/s / raw Embree rays/s", "x"),
+    ("end_to_end_vs_embree_ratio_min", "  lowest of the repeats", "x"),
+    ("end_to_end_vs_embree_ratio_max", "  highest of the repeats", "x"),
+    ("rays_saved_by_exact_culling", "rays saved by exact culling", ""),
+    ("exact_culling_speedup", "bake time, exact culling off / on", "x"),
     ("inside_vs_embree_ratio", "inside stage / raw Embree closest-hit", "x"),
 ]
 
@@ -152,7 +159,10 @@ def bench_shadow(mode: Mode, threads: int) -> tuple[dict, dict, dict]:
                            f"the bake reports {warm['rays']} / {warm['inside_rays']}")
     n_calls = (len(occ_calls), len(closest_calls))
     del occ_calls, closest_calls
-    reports, occ, isect, occ1 = [], [], [], []
+    reports, occ, isect, occ1, reference = [], [], [], [], []
+    # the reference path (every ray traced), interleaved with the bakes it is compared with
+    ref_settings = dataclasses.replace(settings, exact_culling=False)
+    bake(scene, ref_settings, progress=False)
     with ThreadPoolExecutor(max_workers=threads) as pool:
         _, _, res_occ = raw.occluded(threads, pool)            # warm-up
         _, _, res_isect = raw.intersect(threads, pool)
@@ -164,6 +174,7 @@ def bench_shadow(mode: Mode, threads: int) -> tuple[dict, dict, dict]:
             reports.append(r)
             occ.append(raw.occluded(threads, pool)[:2])
             isect.append(raw.intersect(threads, pool)[:2])
+            reference.append(bake(scene, ref_settings, progress=False).report)
         for _ in range(max(1, min(2, mode.repeats))):
             occ1.append(raw.occluded(1, pool)[:2])
 
@@ -174,6 +185,8 @@ def bench_shadow(mode: Mode, threads: int) -> tuple[dict, dict, dict]:
     raw_rate = rays / raw_s
     shadow_secs = [sum(r["seconds"].get(k, 0.0) for k in SHADOW_STAGES) for r in reports]
     shadow_s = median(shadow_secs)
+    # each repeat's ratio against the raw trace run right after it: their spread is the noise
+    shadow_ratios = [w / s for s, (w, _) in zip(shadow_secs, occ)]
     scene_info = {"triangles": scenes.triangle_count(scene), "lights": len(scene.lights),
                   "resolution": mode.shadow_resolution, "samples_per_texel": mode.shadow_samples ** 2,
                   "scene_build_seconds": build_s, "threads": threads}
@@ -196,6 +209,7 @@ def bench_shadow(mode: Mode, threads: int) -> tuple[dict, dict, dict]:
             "mismatched_vs_bake": int(np.count_nonzero((res_occ == 0) != raw.occ_expected)),
         },
         "shadow_vs_embree_ratio": (rays / shadow_s) / raw_rate,
+        "shadow_vs_embree_ratio_repeats": shadow_ratios,
     }
     in_s = stages.get("inside", 0.0)
     isect_s = median(w for w, _ in isect)
@@ -211,6 +225,7 @@ def bench_shadow(mode: Mode, threads: int) -> tuple[dict, dict, dict]:
     }
     totals = [r["seconds"]["total"] for r in reports]
     total = median(totals)
+    ref_totals = [r["seconds"]["total"] for r in reference]
     end_to_end = {
         "scene": scene_info,
         "pairs": warm["pairs"], "pairs_culled": warm["pairs_culled"], "rays": rays,
@@ -224,6 +239,16 @@ def bench_shadow(mode: Mode, threads: int) -> tuple[dict, dict, dict]:
         "pairs_per_second": warm["pairs"] / total,
         "samples_per_second": warm["samples"] / total,
         "end_to_end_vs_embree_ratio": (warm["pairs"] / total) / raw_rate,
+        "end_to_end_vs_embree_ratio_repeats": [(warm["pairs"] / t) / (rays / w) for t, (w, _) in zip(totals, occ)],
+        "rays_saved_by_exact_culling": warm["rays_saved_by_exact_culling"],
+        "inside_samples_skipped": warm["inside_samples_skipped"],
+        "exact_cull_seconds": stages.get("exact_cull", 0.0),
+        # the same bake with every ray traced (exact_culling=False), interleaved: bit-identical
+        # lightmaps, more rays
+        "reference": {"rays": reference[0]["rays"], "inside_rays": reference[0]["inside_rays"],
+                      "seconds_total": median(ref_totals), "seconds_total_repeats": ref_totals,
+                      "stages": {k: v for k, v in stage_medians(reference).items() if k in STAGES}},
+        "exact_culling_speedup": median(ref_totals) / total,
     }
     return shadow, inside, end_to_end
 
@@ -246,6 +271,12 @@ def summary(res: dict) -> dict:
         "samples_per_second": e2e["samples_per_second"],
         "end_to_end_vs_embree_ratio": e2e["pairs_per_second"] / raw,
         "inside_vs_embree_ratio": res["inside"]["inside_vs_embree_ratio"],
+        "shadow_vs_embree_ratio_min": min(sh["shadow_vs_embree_ratio_repeats"]),
+        "shadow_vs_embree_ratio_max": max(sh["shadow_vs_embree_ratio_repeats"]),
+        "end_to_end_vs_embree_ratio_min": min(e2e["end_to_end_vs_embree_ratio_repeats"]),
+        "end_to_end_vs_embree_ratio_max": max(e2e["end_to_end_vs_embree_ratio_repeats"]),
+        "rays_saved_by_exact_culling": e2e["rays_saved_by_exact_culling"],
+        "exact_culling_speedup": e2e["exact_culling_speedup"],
     }
 
 
@@ -255,8 +286,10 @@ def table_lines(res: dict) -> list[str]:
     sc = e2e["scene"]
     lines = [f"  end-to-end bake: {sc['triangles']:,} triangles, {sc['lights']} lights, "
              f"{sc['resolution']}^2 texels x {sc['samples_per_texel']} samples, {e2e['pairs']:,} pairs, "
-             f"{e2e['rays']:,} shadow rays, {e2e['inside_rays']:,} inside rays; median of "
-             f"{len(e2e['seconds_total_repeats'])}: {e2e['seconds_total']:.2f} s"]
+             f"{e2e['rays']:,} shadow rays ({e2e['rays_saved_by_exact_culling']:,} saved by exact culling), "
+             f"{e2e['inside_rays']:,} inside rays; median of "
+             f"{len(e2e['seconds_total_repeats'])}: {e2e['seconds_total']:.2f} s "
+             f"(every ray traced: {e2e['reference']['seconds_total']:.2f} s)"]
     for k in STAGES:
         v = e2e["stages"].get(k, 0.0)
         lines.append(f"    {k:<14} {v:8.3f} s  {100 * v / e2e['seconds_total']:5.1f} %")
@@ -265,7 +298,9 @@ def table_lines(res: dict) -> list[str]:
 
 def markdown_lines(res: dict) -> list[str]:
     e2e = res["end_to_end"]
-    out = [f"End-to-end stages ({e2e['pairs']:,} pairs, {e2e['seconds_total']:.2f} s total):", "",
+    out = [f"End-to-end stages ({e2e['pairs']:,} pairs, {e2e['rays']:,} shadow rays and "
+           f"{e2e['rays_saved_by_exact_culling']:,} saved by exact culling, {e2e['seconds_total']:.2f} s total; "
+           f"{e2e['reference']['seconds_total']:.2f} s with every ray traced):", "",
            "| stage | seconds | share |", "|---|---:|---:|"]
     for k in STAGES:
         v = e2e["stages"].get(k, 0.0)
