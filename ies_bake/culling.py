@@ -56,6 +56,9 @@ GROUP_CELLS = 2
 #: More occluder groups and clusters than this make the per-block test cost more than the rays it
 #: can save: exact culling is then off for the bake (the rays are traced, as without it).
 MAX_GROUPS = 4096
+#: A tile is tested only while (uniform blocks x occluder groups) stays under this many per sample:
+#: each (block, group) test costs about what a ray does, a sample has a ray per light to save.
+MAX_TESTS_PER_SAMPLE = 0.5
 #: A shadow ray heading towards a plane is excluded when its light stays this far (metres,
 #: relative to 1 + the scene's size) on the origins' side of it.
 REACH_MARGIN = 1e-5
@@ -201,6 +204,13 @@ class ExactCuller:
         self.groups, self.clusters = ng, nc
         self.enabled = 0 < ng + nc <= MAX_GROUPS
 
+    def worth(self, blocks: Blocks) -> bool:
+        """Whether testing this tile's blocks is likely to cost less than the rays it can save
+        (MAX_TESTS_PER_SAMPLE; decided from counts alone, so bakes stay deterministic)."""
+        uniform = int((blocks.code >= 0).sum())
+        return (self.enabled and uniform > 0
+                and uniform * (self.groups + self.clusters) <= MAX_TESTS_PER_SAMPLE * blocks.of.shape[0])
+
     # -- shadows --------------------------------------------------------------------------------
     def clear_pairs(self, blocks: Blocks, lights: np.ndarray, parallel=None) -> np.ndarray:
         """(L, nb) bool: True where no shadow ray from the block's samples to light l can hit any
@@ -211,7 +221,7 @@ class ExactCuller:
         L, nb = x_all.shape[0], blocks.count
         out = np.zeros((L, nb), bool)
         cand = np.flatnonzero(blocks.code >= 0)
-        if not self.enabled or cand.size == 0 or L == 0:
+        if not self.worth(blocks) or L == 0:
             return out
         lo, hi, code = blocks.lo[cand], blocks.hi[cand], blocks.code[cand].astype(np.int64)
         a, up = code // 2, code % 2 == 1
@@ -316,7 +326,7 @@ class ExactCuller:
         face, i.e. every sample of the block is outside (visibility.majority_inside). parallel :
         as for :meth:`clear_pairs` (the six normal directions are spread over the threads)."""
         out = np.zeros(blocks.count, bool)
-        if not self.enabled or n_rays < 1:
+        if not self.worth(blocks) or n_rays < 1:
             return out
 
         def work(codes):

@@ -248,10 +248,11 @@ def test_scaling_points(run):
             assert p["seconds"] > 0 and p["process_seconds"] > p["seconds"]
             assert p["peak_rss_mib"] >= p["peak_rss_before_bake_mib"] > 0
             assert p["pairs"] == p["settings"]["lights"] * p["samples"]
-            assert p["rays"] == p["pairs"] - p["pairs_culled"]
+            assert p["rays"] == p["pairs"] - p["pairs_culled"] - p["rays_saved_by_exact_culling"]
     tiles = sc["tile_size"]["points"]
-    # results never depend on the tile size: the same work at every tile size
-    assert len({(p["pairs"], p["pairs_culled"], p["rays"], p["inside_rays"]) for p in tiles}) == 1
+    # results never depend on the tile size: the same pairs at every tile size (exact culling
+    # proves per block of a tile, so how many of the positive pairs it proves may move)
+    assert len({(p["pairs"], p["pairs_culled"], p["rays"] + p["rays_saved_by_exact_culling"]) for p in tiles}) == 1
     assert tiles[0]["tiles"] >= tiles[-1]["tiles"]
     sizes = sc["lightmap_size"]["points"]
     assert all(p["samples"] <= p["x"] ** 2 for p in sizes)

@@ -66,7 +66,9 @@ def test_demo_bake_makes_physical_sense(demo_scene):
     assert max(walls, key=walls.get) == "wall_east", walls
     # culling saved rays: back-facing pairs were never traced
     assert lit.report["pairs_culled"] > 0.2 * lit.report["pairs"]
-    assert lit.report["rays"] == lit.report["pairs"] - lit.report["pairs_culled"]
+    # and pairs proven unoccluded (exact culling) were never traced either
+    assert lit.report["rays"] == (lit.report["pairs"] - lit.report["pairs_culled"]
+                                  - lit.report["rays_saved_by_exact_culling"])
 
 
 def test_run_demo_writes_every_output(tmp_path):

@@ -45,6 +45,7 @@ def run_point(spec: dict) -> dict:
         "triangles_actual": scenes.triangle_count(scene), "scene_build_seconds": scene_s,
         "pairs": r["pairs"], "pairs_culled": r["pairs_culled"], "rays": r["rays"], "samples": r["samples"],
         "inside_rays": r["inside_rays"], "tiles": r["tiles"],
+        "rays_saved_by_exact_culling": r["rays_saved_by_exact_culling"],
         "seconds": median(x["seconds"]["total"] for x in reports),
         "stages": stage_medians(reports), "repeats_done": len(reports),
         "peak_rss_mib": peak_rss_mib(), "peak_rss_before_bake_mib": rss_before,
