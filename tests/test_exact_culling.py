@@ -25,8 +25,9 @@ from ies_bake.device.pack import pack_lights
 from ies_bake.photometry import isotropic_profile
 from ies_bake.raster import Rasterizer
 from ies_bake.scene.shapes import box, panel
-from ies_bake.visibility import (EmbreeVisibility, _frames, hemisphere_directions, offset_ray_origin,
-                                 position_error, triangle_magnitudes)
+from ies_bake.device.limits import PAIR_BLOCK
+from ies_bake.visibility import (EmbreeVisibility, hemisphere_directions, offset_ray_origin, position_error,
+                                 triangle_magnitudes)
 
 REPO = Path(__file__).resolve().parents[1]
 ISO = isotropic_profile(300.0)
@@ -92,6 +93,17 @@ def _wall_scene():
                                            light(ISO, (1.2, 2.2, -0.4), name="front", key=0)])
 
 
+def _tangent_frame(n):
+    """Duff et al. 2017's orthonormal basis around unit normals n (k, 3) float32 (the frame the
+    kernels build the inside-test rays in), written out here from the paper."""
+    x, y, z = n[:, 0], n[:, 1], n[:, 2]
+    s = np.where(z >= 0, 1.0, -1.0).astype(np.float32)
+    a = np.float32(-1.0) / (s + z)
+    b = x * y * a
+    return (np.stack([1 + s * x * x * a, s * b, -s * x], axis=1).astype(np.float32),
+            np.stack([b, s + y * y * a, -y], axis=1).astype(np.float32))
+
+
 # -- soundness against the tracer ------------------------------------------------------------------
 def _check_sound(sc, S=1, res=48, n_rays=6):
     """For every instance: every pair clear_pairs proves gets its kernel-built shadow ray traced
@@ -129,7 +141,7 @@ def _check_sound(sc, S=1, res=48, n_rays=6):
                 p = tex.positions[idx]
                 g = tex.geo_normals[idx]
                 org = offset_ray_origin(p, position_error(p, mag[idx]), g)
-                tb, bb = _frames(g)
+                tb, bb = _tangent_frame(g)
                 dirs = (local[None, :, :1] * tb[:, None] + local[None, :, 1:2] * bb[:, None]
                         + local[None, :, 2:3] * g[:, None]).reshape(-1, 3).astype(np.float32)
                 prim = vis.closest(np.repeat(org, local.shape[0], axis=0), dirs)
@@ -206,7 +218,16 @@ def test_demo_bakes_bit_identical(tmp_path):
 
 
 # -- the kernels against their twin ---------------------------------------------------------------
-def test_count_and_compact_with_proven_blocks_match_the_twin():
+def _expected_ends(contrib, proven):
+    """Rays per PAIR_BLOCK block of light-major pairs, running total, written from the definition."""
+    need = (np.asarray(contrib).reshape(-1) > 0) & ~proven.reshape(-1)
+    nb = -(-need.size // PAIR_BLOCK)
+    padded = np.zeros(nb * PAIR_BLOCK, bool)
+    padded[:need.size] = need
+    return np.cumsum(padded.reshape(nb, PAIR_BLOCK).sum(axis=1)), need
+
+
+def test_count_and_compact_with_proven_blocks_match_the_definition():
     sc = _box_on_floor_scene()
     vis = EmbreeVisibility(sc)
     culler = ExactCuller(vis)
@@ -217,21 +238,19 @@ def test_count_and_compact_with_proven_blocks_match_the_twin():
     blocks = Blocks(tex.positions, tex.geo_normals, tex.pixel, 40, mag, 0.0)
     exact = (blocks.of, culler.clear_pairs(blocks, pack.position))
     assert exact[1].any() and not exact[1].all()
+    proven = exact[1][:, blocks.of]                       # (L, k) per pair
     cl_b, np_b = OpenCLBackend(pack), NumpyBackend(pack)
     try:
         for b in (cl_b, np_b):
             b.load_samples(tex.positions, tex.normals, tex.geo_normals, mag)
-        c = cl_b.contribution()
-        np_b.contribution()
-        np_b._c[...] = c                         # the same pairs for both (the twin's contribution is tested elsewhere)
-        cl_ends, np_ends = cl_b.cull(exact), np_b.cull(exact)
-        assert np.array_equal(cl_ends, np_ends) and cl_b.rays_saved == np_b.rays_saved > 0
-        need = (c.reshape(-1) > 0) & ~exact[1][:, blocks.of].reshape(-1)
-        assert int(cl_ends[-1]) == int(need.sum())
-        codes, _, _, _ = cl_b.block_rays(0, cl_ends.shape[0])
-        assert np.array_equal(codes, np.flatnonzero(need))
-        np_codes, _, _, _ = np_b.block_rays(0, np_ends.shape[0])
-        assert np.array_equal(np_codes, codes)
+            c = np.array(b.contribution())
+            ends = b.cull(exact)
+            expect, need = _expected_ends(c, proven)
+            assert np.array_equal(ends, expect), b.name
+            assert b.rays_saved == int(((c.reshape(-1) > 0) & proven.reshape(-1)).sum()) > 0, b.name
+            codes, _, _, _ = b.block_rays(0, ends.shape[0])
+            assert np.array_equal(codes, np.flatnonzero(need)), b.name
+            assert np.array_equal(b.cull(None), _expected_ends(c, np.zeros_like(proven))[0]), b.name
     finally:
         cl_b.close()
         vis.close()
