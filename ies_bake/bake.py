@@ -5,10 +5,12 @@
             split into tiles at texel boundaries
           per tile, the samples uploaded once and every (L, k) array kept on the device:
           --inside_rays kernel + Embree closest hit + inside_votes kernel--> valid samples
-            (buried samples excluded, as Bakery/Lightmass do; visibility.inside is the rule)
+            (buried samples excluded, as Bakery/Lightmass do; visibility.inside is the rule;
+            samples culling.py proves outside cast no rays)
           --contribution kernel--> (L, k) unshadowed lux per unit multiplier, 0 if invalid
           --count_pairs kernel--> zero pairs culled (back-facing, zero candela, invalid sample;
-            dark lights never packed), the rest placed by a host prefix sum
+            dark lights never packed) and pairs exact culling proved unoccluded (culling.py:
+            per block of texels and light), the rest placed by a host prefix sum
           --compact_pairs + shadow_rays kernels, Embree occlusion--> occluded pairs zeroed by
             the tracing threads in the mapped contribution, in batches of rays
           --accumulate kernel--> per-texel mean RGB lux, coverage from sample weights
@@ -35,6 +37,7 @@ from .device.pack import pack_lights
 from .device.runner import pooled_runner
 from .analysis.grids import GridGather, bake_grids, grid_specs
 from .analysis.stats import area_stats, texel_areas
+from .culling import Blocks, ExactCuller
 from .layout import bands, lightmap_size, tiles
 from .errors import BakeError
 from .guards import MIB, LIGHTMAP_BYTES_PER_TEXEL, LoadLimits
@@ -107,11 +110,16 @@ class TileRun:
     on_lightmap: object | None = None     # callable(InstanceResult, info) -> InstanceResult, see bake()
     light_info: dict = field(default_factory=dict)    # {"lights": report light list, "uv_set": int}
     totals: dict = field(default_factory=lambda: {"pairs": 0, "pairs_culled": 0, "rays": 0, "inside_rays": 0,
-                                                  "samples": 0, "invalid_samples": 0, "tiles": 0})
+                                                  "samples": 0, "invalid_samples": 0, "tiles": 0,
+                                                  "rays_saved_by_exact_culling": 0,
+                                                  "inside_samples_skipped": 0})
     groups: object = None       # ies_bake.scene.groups.LightGroups, or None
     members: tuple = ()         # groups.members(pack): each group's packed lights, for accumulate_groups
+    culler: object | None = None      # ies_bake.culling.ExactCuller (built here when None), see exact_culling
 
     def __post_init__(self):
+        if self.culler is None and self.vis is not None and self.settings.exact_culling:
+            self.culler = ExactCuller(self.vis)     # (a distributed worker's run: built once per scene)
         # Ray arrays reused by every tile (and, with a pooled OpenCL runner, by later bakes):
         # fresh multi-megabyte arrays cost a page fault per 4 KiB.
         runner = getattr(self.backend, "runner", None)
@@ -232,23 +240,40 @@ def _bake_tile(run: TileRun, tex, a: int, b: int, starts: np.ndarray, lm: Lightm
     pixel, weight = tex.pixel[a:b], tex.weight[a:b]
     k = b - a
     counts["samples"] += k
+    mags = lm.magnitudes[tex.triangle[a:b]]
     with stages("contribution"):
-        backend.load_samples(pos, nrm, geo, lm.magnitudes[tex.triangle[a:b]])
+        backend.load_samples(pos, nrm, geo, mags)
+    blocks = None
+    if run.culler is not None and run.culler.enabled:
+        with stages("exact_cull"):
+            blocks = Blocks(pos, geo, pixel, lm.W, mags, run.shadow_bias)
     if settings.inside_rays > 0 and vis is not None:
+        skip = None
+        if blocks is not None:
+            with stages("exact_cull"):
+                skip = run.culler.inside_skip(blocks, settings.inside_rays, vis.parallel)[blocks.of]
+            totals["inside_samples_skipped"] += int(skip.sum())
         with stages("inside"):
             before = vis.rays_traced
-            valid = ~backend.inside(vis, settings.inside_rays, out=run.ray_bufs[:2])
+            valid = ~backend.inside(vis, settings.inside_rays, out=run.ray_bufs[:2], skip=skip)
         totals["inside_rays"] += vis.rays_traced - before
     else:
         valid = np.ones(k, bool)
     counts["invalid"] += int(k - valid.sum())
     with stages("contribution"):
         backend.contribution(valid=valid, host=False)
+    exact = None
+    if blocks is not None and settings.shadows:
+        with stages("exact_cull"):
+            exact = (blocks.of, run.culler.clear_pairs(blocks, backend.pack.position, vis.parallel))
     with stages("cull"):
-        ends = backend.cull()      # rays per block of pairs, running total; culled pairs get none
+        # rays per block of pairs, running total: zero pairs, and pairs proven unoccluded, get none
+        ends = backend.cull(exact)
     n_rays = int(ends[-1]) if ends.shape[0] else 0
+    saved = backend.rays_saved if exact is not None else 0
     totals["pairs"] += L * k
-    totals["pairs_culled"] += L * k - n_rays
+    totals["pairs_culled"] += L * k - n_rays - saved
+    totals["rays_saved_by_exact_culling"] += saved
     if settings.shadows and n_rays:
         b0, done = 0, 0
         while b0 < ends.shape[0]:
@@ -294,7 +319,18 @@ def _stop_helper(helper: ThreadPoolExecutor, vis_state: dict) -> None:
 
 def _close_built(job) -> None:
     if not job.cancelled() and job.exception() is None:
-        job.result().close()
+        job.result()[0].close()
+
+
+def _visibility(scene, settings: BakeSettings):
+    """(EmbreeVisibility, ExactCuller or None): the helper thread's first job, so the occluder
+    groups of exact culling are built while the main thread prepares the kernels, like the BVH."""
+    vis = EmbreeVisibility(scene, threads=settings.threads)
+    try:
+        return vis, (ExactCuller(vis) if settings.exact_culling else None)
+    except BaseException:
+        vis.close()            # nobody else will: the job's result is the pair
+        raise
 
 
 def _check_lightmap_budget(scene, sizes, settings: BakeSettings) -> None:
@@ -353,7 +389,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
     # (see layout.bands). A stage's time is the main thread's wait for it, i.e. the part the
     # overlap did not hide.
     helper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ies_bake-helper")
-    vis_state: dict = {"job": None, "vis": None}
+    vis_state: dict = {"job": None, "vis": None, "culler": None}
     # ExitStack, not try/finally: the exception reaches pooled_runner, which then discards the
     # runner instead of pooling it. Callbacks run last-registered first, so the backend hands its
     # mappings back before the runner is released, and the helper is stopped last.
@@ -364,7 +400,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
     with ExitStack() as exits:
         exits.callback(_stop_helper, helper, vis_state)
         if (settings.shadows or settings.inside_rays > 0) and local:
-            vis_state["job"] = helper.submit(EmbreeVisibility, scene, threads=settings.threads)
+            vis_state["job"] = helper.submit(_visibility, scene, settings)
         with stages("profiles"):
             grid_cache: dict[int, object] = {}
 
@@ -393,7 +429,8 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
         vis = None
         if vis_state["job"] is not None:
             with stages("bvh_build"):
-                vis = vis_state["vis"] = vis_state["job"].result()
+                vis, vis_state["culler"] = vis_state["job"].result()
+                vis_state["vis"] = vis
 
         L = pack.count
         bar = None
@@ -410,7 +447,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
         run = TileRun(settings, backend, vis, float(settings.shadow_bias or 0.0), L,
                    tile_limit(settings, L), stages,
                    shared_bar if shared_bar is not None else bar, hand_on,
-                   {"lights": light_info, "uv_set": int(scene.uv_set)})
+                   {"lights": light_info, "uv_set": int(scene.uv_set)}, culler=vis_state["culler"])
         if groups is not None:
             run.groups, run.members = groups, groups.members(pack)
         cluster = remote = None
