@@ -322,7 +322,7 @@ def _close_built(job) -> None:
         job.result()[0].close()
 
 
-def _visibility(scene, settings: BakeSettings):
+def visibility_and_culler(scene, settings: BakeSettings):
     """(EmbreeVisibility, ExactCuller or None): the helper thread's first job, so the occluder
     groups of exact culling are built while the main thread prepares the kernels, like the BVH."""
     vis = EmbreeVisibility(scene, threads=settings.threads)
@@ -400,7 +400,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
     with ExitStack() as exits:
         exits.callback(_stop_helper, helper, vis_state)
         if (settings.shadows or settings.inside_rays > 0) and local:
-            vis_state["job"] = helper.submit(_visibility, scene, settings)
+            vis_state["job"] = helper.submit(visibility_and_culler, scene, settings)
         with stages("profiles"):
             grid_cache: dict[int, object] = {}
 

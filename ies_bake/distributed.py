@@ -54,7 +54,7 @@ import numpy as np
 
 from .analysis.grids import evaluate, wanted as wants_grids
 from .analysis.stats import texel_areas
-from .bake import Lightmap, TileRun, bake_band, finish_lightmap, hand_on, tile_limit
+from .bake import Lightmap, TileRun, bake_band, finish_lightmap, hand_on, tile_limit, visibility_and_culler
 from .device import make_backend, pack_lights
 from .errors import BakeError, IesBakeError
 from .indirect.gather import bounce_backend, gather_points_into, triangle_tables
@@ -63,7 +63,7 @@ from .layout import band_jobs
 from .raster.spans import Rasterizer
 from .settings import check_rays
 from .timing import Stages
-from .visibility import EmbreeVisibility, triangle_magnitudes
+from .visibility import triangle_magnitudes
 
 #: Tasks per worker the bands are grouped into: enough to balance the load and show progress,
 #: few enough that the per-task overhead (a scheduler round trip, ~ms) stays invisible.
@@ -91,7 +91,7 @@ class _WorkerScene:
         # task's next band while its current one is lit and traced (as layout.bands)
         self.helper = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ies_bake-worker-raster")
         self.vis = None
-        self.vis_job = (self.helper.submit(EmbreeVisibility, scene, threads=settings.threads)
+        self.vis_job = (self.helper.submit(visibility_and_culler, scene, settings)
                         if settings.shadows or settings.inside_rays > 0 or settings.bounces > 0 else None)
         try:
             grids: dict[int, object] = {}
@@ -122,7 +122,9 @@ class _WorkerScene:
     def visibility(self):
         """The scene's EmbreeVisibility (None when nothing is traced), waiting for its build."""
         if self.vis_job is not None:
-            self.vis = self.run.vis = self.vis_job.result()
+            # the same occluder groups as the local bake's, so exact culling proves the same pairs
+            self.vis, self.run.culler = self.vis_job.result()
+            self.run.vis = self.vis
             self.vis_job = None
         return self.vis
 
@@ -130,7 +132,7 @@ class _WorkerScene:
         """A failed set-up: the helper stops, and a BVH still being built is closed when done."""
         job, self.vis_job = self.vis_job, None
         if job is not None and not job.cancel():
-            job.add_done_callback(lambda j: j.exception() is None and j.result().close())
+            job.add_done_callback(lambda j: j.exception() is None and j.result()[0].close())
         self.helper.shutdown(wait=False, cancel_futures=True)
 
     def rasterizer(self, i: int, W: int, H: int) -> Rasterizer:

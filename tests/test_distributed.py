@@ -77,7 +77,8 @@ def test_local_cluster_cli_is_bit_identical(demo):
     d = rep["distributed"]
     assert sum(w["tasks"] for w in d["workers"].values()) == d["tasks"] > 1
     local = json.loads((demo["local"] / "report.json").read_text())
-    for key in ("pairs", "pairs_culled", "rays", "inside_rays", "samples", "invalid_samples", "tiles"):
+    for key in ("pairs", "pairs_culled", "rays", "inside_rays", "samples", "invalid_samples", "tiles",
+                "rays_saved_by_exact_culling", "inside_samples_skipped"):
         assert rep[key] == local[key], key
     # every per-instance figure, the area-weighted ones included (texel areas come from the workers)
     assert rep["instances"] == local["instances"]
