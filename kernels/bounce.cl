@@ -37,7 +37,15 @@ inline float3 ib_gather_origin(float3 p, float3 n, float eps)
  * half = j / (K/2): the two halves are independently scrambled (0, m, 2)-nets, so their means are
  * two independent estimates (the error estimate) and each keeps the net's stratification. The
  * point (u1, u2) maps to the cosine-weighted hemisphere (Malley: r = sqrt(u1), phi = 2 pi u2) in
- * the tangent frame of Duff et al. 2017 around the geometric normal. */
+ * the tangent frame of Duff et al. 2017 around the geometric normal (irradiance.cl's
+ * frame_to_world, written out here for eight directions at once).
+ *
+ * One work-item builds 8 consecutive rays q = 8 t .. 8 t + 7 (global size n_rays / 8; K >= 16 is
+ * a multiple of 8, so the 8 rays share their point and half) in float8: PoCL runs the explicit
+ * vector builtins (sqrt, sincos) on SIMD lanes but calls the scalar ones once per work-item, which
+ * made cos and sin ~80 % of this kernel. Same operations, same rounding as one ray per work-item:
+ * PoCL's sincos on float8 returns the bits of its scalar sin and cos for every one of the 2^24
+ * values phi takes. */
 kernel void gather_rays(const int n_rays, const int lk, const uint bounce, const float eps,
                         const float4 shift,
                         global const float *pos,        /* (3, n) points, metres */
@@ -47,35 +55,43 @@ kernel void gather_rays(const int n_rays, const int lk, const uint bounce, const
                         global float *org,              /* (3, n * K) */
                         global float *dir)              /* (3, n * K) */
 {
-    int q = get_global_id(0);
-    if (q >= n_rays)
+    int t = get_global_id(0);
+    int q0 = 8 * t;
+    if (q0 >= n_rays)
         return;
     int n = n_rays >> lk;
-    int i = q >> lk;
-    int j = q & ((1 << lk) - 1);
+    int i = q0 >> lk;
+    int j0 = q0 & ((1 << lk) - 1);
     int half_k = 1 << (lk - 1);
-    uint h = (uint)(j >> (lk - 1));
-    int s = j & (half_k - 1);
+    uint h = (uint)(j0 >> (lk - 1));
+    int s0 = j0 & (half_k - 1);
     uint seed = ib_mix32(key[i] ^ ib_mix32(2u * bounce + h + 0x9e3779b9U));
     uint sx = seed;
     uint sy = ib_mix32(seed ^ 0x68e31da4U);
-    float u1 = (float)((sobol[2 * s] ^ sx) >> 8) * 5.9604644775390625e-8f + 2.98023223876953125e-8f;
-    float u2 = (float)((sobol[2 * s + 1] ^ sy) >> 8) * 5.9604644775390625e-8f + 2.98023223876953125e-8f;
-    float r = sqrt(u1);
-    float phi = 6.283185307179586f * u2;
-    float lx = r * cos(phi);
-    float ly = r * sin(phi);
-    float lz = sqrt(fmax(0.0f, 1.0f - u1));
+    uint16 sob = vload16(s0 >> 3, sobol);              /* pairs s0 .. s0 + 7, x and y interleaved */
+    float8 u1 = convert_float8((sob.even ^ sx) >> 8) * 5.9604644775390625e-8f + 2.98023223876953125e-8f;
+    float8 u2 = convert_float8((sob.odd ^ sy) >> 8) * 5.9604644775390625e-8f + 2.98023223876953125e-8f;
+    float8 r = sqrt(u1);
+    float8 phi = 6.283185307179586f * u2;
+    float8 cphi;
+    float8 sphi = sincos(phi, &cphi);
+    float8 lx = r * cphi;
+    float8 ly = r * sphi;
+    float8 lz = sqrt(fmax(1.0f - u1, 0.0f));
     float nx = geo[i], ny = geo[n + i], nz = geo[2 * n + i];
     float3 o = ib_gather_origin((float3)(pos[i], pos[n + i], pos[2 * n + i]), (float3)(nx, ny, nz), eps);
-    org[q] = o.x - shift.x;
-    org[n_rays + q] = o.y - shift.y;
-    org[2 * n_rays + q] = o.z - shift.z;
-    float dx, dy, dz;
-    frame_to_world(nx, ny, nz, lx, ly, lz, &dx, &dy, &dz);   /* irradiance.cl, built first */
-    dir[q] = dx;
-    dir[n_rays + q] = dy;
-    dir[2 * n_rays + q] = dz;
+    vstore8((float8)(o.x - shift.x), t, org);
+    vstore8((float8)(o.y - shift.y), t, org + n_rays);
+    vstore8((float8)(o.z - shift.z), t, org + 2 * n_rays);
+    /* frame_to_world (irradiance.cl), the same expressions on eight directions */
+    float sg = nz >= 0.0f ? 1.0f : -1.0f;
+    float a = -1.0f / (sg + nz);
+    float b = nx * ny * a;
+    float tx = 1.0f + sg * nx * nx * a, ty = sg * b, tz = -sg * nx;
+    float bx = b, by = sg + ny * ny * a, bz = -ny;
+    vstore8(tx * lx + bx * ly + nx * lz, t, dir);
+    vstore8(ty * lx + by * ly + ny * lz, t, dir + n_rays);
+    vstore8(tz * lx + bz * ly + nz * lz, t, dir + 2 * n_rays);
 }
 
 /* Radiosity seen by each ray. tri (F, 16) per triangle of the concatenated scene mesh:

@@ -15,9 +15,12 @@ class OpenCLBounce:
     name = "opencl"
 
     def __init__(self, runner: Runner, sobol: np.ndarray, lk: int):
+        if not 4 <= int(lk) <= 12:      # gather_rays builds 8 rays of one half (K/2 >= 8) at once
+            raise ValueError(f"K = 2^{lk} rays a point: the kernels take 16..4096")
         self.runner, self.lk = runner, int(lk)
         self._sobol = runner.to_device(np.ascontiguousarray(sobol, np.uint32))
-        self._maps: list = []
+        self._maps: dict = {}           # slot -> mapped host views of its ray buffers
+        self._bufs: dict = {}           # slot -> (origin buffer, direction buffer, rays)
 
     def set_scene(self, tri: np.ndarray, tri_map: np.ndarray, maps: np.ndarray) -> None:
         """tri (F, 16) float32, tri_map (F,) int32, maps (M, 4) int32: uploaded once per bake."""
@@ -38,41 +41,60 @@ class OpenCLBounce:
     def gather(self, pos, geo, key, bounce: int, eps: float, shift, trace) -> np.ndarray:
         """The mean over K rays per point: pos/geo (n, 3) float32 (metres, unit), key (n,) uint32,
         eps metres, shift (3,) the tracer's centre, trace(org, dir) -> (n K,) int32 closest hits.
-        Returns (n, 8) float32 as ``gather_accumulate`` writes it."""
+        Returns (n, 8) float32 as ``gather_accumulate`` writes it. One batch, start to end: the
+        unpipelined order (indirect.pipeline overlaps :meth:`rays`, the trace and :meth:`lookup`)."""
+        n = int(pos.shape[0])
+        if n == 0:
+            return np.empty((0, 8), np.float32)
+        org, dirs = self.rays(0, pos, geo, key, bounce, eps, shift)
+        return self.lookup(0, trace(org, dirs), n)
+
+    def rays(self, slot: int, pos, geo, key, bounce: int, eps: float, shift):
+        """Build the n K gather rays of points (pos, geo, key) into ray slot ``slot`` (0 or 1: two
+        slots, so one batch is traced while the next is built) and map them for the host.
+        Returns (origins, directions), (n K, 3) float32 views of (3, n K) structure-of-arrays
+        memory the tracer may read until :meth:`lookup` of the same slot."""
         r, cl, lk = self.runner, self.runner.cl, self.lk
         n = int(pos.shape[0])
         nr = n << lk
-        out = np.empty((n, 8), np.float32)
-        if n == 0:
-            return out
-        self._release()
-        org = r.host_array("gather_org", 3 * nr, np.float32)
-        dirs = r.host_array("gather_dir", 3 * nr, np.float32)
+        self._release(slot)
+        org = r.host_array(f"gather_org{slot}", 3 * nr, np.float32)
+        dirs = r.host_array(f"gather_dir{slot}", 3 * nr, np.float32)
         bo, bd = r.host_buffer(org), r.host_buffer(dirs)
+        self._bufs[slot] = (bo, bd, nr)
         sh = np.zeros(4, np.float32)
         sh[:3] = shift
-        r.launch("gather_rays", nr, np.int32(nr), np.int32(lk), np.uint32(bounce), np.float32(eps), sh,
+        r.launch("gather_rays", nr >> 3, np.int32(nr), np.int32(lk), np.uint32(bounce), np.float32(eps), sh,
                  self._soa("gather_pos", pos), self._soa("gather_geo", geo),
                  r.upload("gather_key", np.ascontiguousarray(key, np.uint32)), self._sobol, bo, bd)
         views = []
         for buf in (bo, bd):
             arr, _ = cl.enqueue_map_buffer(r.queue, buf, cl.map_flags.READ, 0, (3, nr), np.float32,
                                            is_blocking=True)
-            self._maps.append(arr)
+            self._maps.setdefault(slot, []).append(arr)
             views.append(arr.T)
-        prim = trace(*views)
-        self._release()
+        return views[0], views[1]
+
+    def lookup(self, slot: int, prim, n: int) -> np.ndarray:
+        """Look up and accumulate the closest hits ``prim`` ((n K,) int, -1 = miss) of the rays in
+        ``slot``: (n, 8) float32 as ``gather_accumulate`` writes it. Hands the slot back."""
+        r = self.runner
+        out = np.empty((n, 8), np.float32)
+        if n == 0:
+            return out
+        self._release(slot)
+        bo, bd, nr = self._bufs[slot]
         hits = r.scratch("gather_hits", 16 * nr)
         r.launch("gather_hits", nr, np.int32(nr), r.upload("gather_prim", np.ascontiguousarray(prim, np.int32)),
                  bo, bd, self._tri, self._tri_map, self._mapinfo, self._atlas, hits)
         res = r.scratch("gather_out", out.nbytes)
-        r.launch("gather_accumulate", n, np.int32(n), np.int32(lk), hits, res)
+        r.launch("gather_accumulate", n, np.int32(n), np.int32(self.lk), hits, res)
         return r.read(res, out)
 
-    def _release(self) -> None:
-        for arr in self._maps:
-            arr.base.release(self.runner.queue)
-        self._maps = []
+    def _release(self, slot: int | None = None) -> None:
+        for s in ([slot] if slot is not None else list(self._maps)):
+            for arr in self._maps.pop(s, []):
+                arr.base.release(self.runner.queue)
 
     def close(self) -> None:
         """Hand the mapped ray arrays back and drop the atlas (the runner outlives this)."""

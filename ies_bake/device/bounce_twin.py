@@ -112,6 +112,7 @@ class BounceTwin:
 
     def __init__(self, sobol: np.ndarray, lk: int):
         self.sobol, self.lk = np.asarray(sobol, np.uint32), int(lk)
+        self._slots: dict = {}          # slot -> (origins, directions) awaiting their lookup
 
     def set_scene(self, tri, tri_map, maps) -> None:
         self.tri, self.tri_map, self.maps = tri, tri_map, maps
@@ -120,8 +121,18 @@ class BounceTwin:
         self.atlas = atlas
 
     def gather(self, pos, geo, key, bounce: int, eps: float, shift, trace) -> np.ndarray:
+        org, dirs = self.rays(0, pos, geo, key, bounce, eps, shift)
+        return self.lookup(0, trace(org, dirs), int(np.asarray(pos).shape[0]))
+
+    def rays(self, slot: int, pos, geo, key, bounce: int, eps: float, shift):
         org, dirs = gather_rays(pos, geo, key, self.sobol, self.lk, bounce, eps, shift)
-        prim = trace(org, dirs)
+        self._slots[slot] = (org, dirs)
+        return org, dirs
+
+    def lookup(self, slot: int, prim, n: int) -> np.ndarray:
+        if n == 0:
+            return np.empty((0, 8), np.float32)
+        org, dirs = self._slots.pop(slot)
         return gather_accumulate(gather_hits(prim, org, dirs, self.tri, self.tri_map, self.maps,
                                              self.atlas), self.lk)
 

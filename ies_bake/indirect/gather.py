@@ -23,7 +23,8 @@ Determinism: every ray is keyed by (instance, texel, bounce, half) (qmc.py), eac
 are summed in one fixed order on the device, and batches are cut only between points, so results
 are bit-identical across runs, tile sizes and thread counts.
 
-Memory: rays go in batches of RAY_BATCH (2^20 rays, ~60 MB with their hit records); the radiosity
+Memory: rays go in batches of RAY_BATCH (2^20 rays, ~85 MB with the second ray slot of the
+pipeline and the hit records); the radiosity
 atlas holds every instance's full map as float4 (16 bytes a texel: a 4096^2 map is 256 MiB, the
 budget 2 GiB); per instance the surface maps keep ~60 bytes a full-resolution texel while it is
 processed.
@@ -42,6 +43,7 @@ from ..scene import materials
 from ..settings import check_rays
 from ..visibility import POSITION_ERROR, TRACER_ERROR, EmbreeVisibility
 from .maps import build_atlas, gather_points, surface_maps_of, upsample_weights
+from .pipeline import gather_batches
 from .qmc import point_keys, sobol_2d
 
 
@@ -104,15 +106,15 @@ def bounce_backend(runner, sobol, lk):
     return OpenCLBounce(runner, sobol, lk)
 
 
-def gather_points_into(out, backend, pos, geo, keys, bounce: int, eps: float, trace, lk: int) -> None:
+def gather_points_into(out, backend, pos, geo, keys, bounce: int, eps: float, trace, lk: int, *,
+                       batch_rays: int = RAY_BATCH, pipelined: bool = True) -> None:
     """``out`` (n, 8) float32 <- the bounce backend's gather of points (pos, geo, keys), in batches
-    of at most RAY_BATCH rays cut between points (a point's result does not depend on its batch);
-    ``trace(org, dirs)`` is the closest-hit query."""
-    shift = np.zeros(3)                                # rays are in the scene frame already
-    step = max(1, RAY_BATCH >> lk)
-    for a in range(0, pos.shape[0], step):
-        b = min(pos.shape[0], a + step)
-        out[a:b] = backend.gather(pos[a:b], geo[a:b], keys[a:b], bounce, eps, shift, trace)
+    of at most ``batch_rays`` rays cut between points (a point's result does not depend on its
+    batch), pipelined so that Embree traces one batch while the device builds the next and looks
+    up the last (indirect.pipeline; ``pipelined=False`` runs them one after the other, same bits);
+    ``trace(org, dirs)`` is the closest-hit query, called from a helper thread."""
+    gather_batches(out, backend, pos, geo, keys, bounce, eps, trace, lk, batch_rays=batch_rays,
+                   pipelined=pipelined)
 
 
 def gather_offset(vis, shadow_bias: float | None) -> float:
