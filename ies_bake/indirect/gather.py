@@ -173,13 +173,15 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
                 return vis.closest_shifted(org, dirs)
 
         def run(pos, geo, keys, bounce):
-            if remote is not None:
+            # "gather_points": every gather (the coarse points in "gather", the texels gathered
+            # directly inside "upsample"), the time the gather's rays/s is measured over
+            with stages("gather_points"):
                 rep.rays += pos.shape[0] * K
-                return remote.gather(pos, geo, keys, bounce, eps)
-            out = np.empty((pos.shape[0], 8), np.float32)
-            gather_points_into(out, backend, pos, geo, keys, bounce, eps, trace, lk)
-            rep.rays += pos.shape[0] * K
-            return out
+                if remote is not None:
+                    return remote.gather(pos, geo, keys, bounce, eps)
+                out = np.empty((pos.shape[0], 8), np.float32)
+                gather_points_into(out, backend, pos, geo, keys, bounce, eps, trace, lk)
+                return out
 
         E_prev = [r.irradiance for r in results]          # dilated E_0, lux
         for k in range(1, settings.bounces + 1):
