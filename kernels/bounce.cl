@@ -24,12 +24,20 @@ inline uint ib_mix32(uint x)
     return x;
 }
 
-/* The ray origin of a gather: the point moved eps metres along its unit geometric normal (the
- * side every gather ray leaves towards). The ONE place this offset is made on the device;
- * bounce_twin.gather_origin is its twin. */
-inline float3 ib_gather_origin(float3 p, float3 n, float eps)
+/* The ray origin of a gather: the point off its surface by its own floating-point error bound,
+ * irradiance.cl's offset_ray_origin with position_error (the shadow rays' rule), on the side of
+ * its unit geometric normal (every gather ray leaves towards it), or ``bias`` metres when
+ * bias > 0 (the user's --shadow-bias). The point's triangle is not known here, so the magnitude
+ * of its corners is bounded by the point's own plus the scene's longest edge ``extent``, and by
+ * the scene's largest coordinate magnitude ``mag_max``. The ONE place this offset is made on the
+ * device; bounce_twin.gather_origin is its twin. */
+inline float3 ib_gather_origin(float3 p, float3 n, float bias, float extent, float mag_max)
 {
-    return p + eps * n;
+    float m = fmin(fmax(fabs(p.x), fmax(fabs(p.y), fabs(p.z))) + extent, mag_max);
+    float ex, ey, ez, ox, oy, oz;
+    position_error(p.x, p.y, p.z, m, &ex, &ey, &ez);
+    offset_ray_origin(p.x, p.y, p.z, ex, ey, ez, n.x, n.y, n.z, 1.0f, bias, &ox, &oy, &oz);
+    return (float3)(ox, oy, oz);
 }
 
 /* Rays of gather points: ray j of point i takes point (j mod K/2) of the 2-D Sobol' net ``sobol``
@@ -47,7 +55,7 @@ inline float3 ib_gather_origin(float3 p, float3 n, float eps)
  * PoCL's sincos on float8 returns the bits of its scalar sin and cos for every one of the 2^24
  * values phi takes. */
 kernel void gather_rays(const int n_rays, const int lk, const uint bounce, const float eps,
-                        const float4 shift,
+                        const float extent, const float mag_max, const float4 shift,
                         global const float *pos,        /* (3, n) points, metres */
                         global const float *geo,        /* (3, n) unit geometric normals */
                         global const uint *key,         /* (n) per-point keys (instance, texel) */
@@ -79,7 +87,8 @@ kernel void gather_rays(const int n_rays, const int lk, const uint bounce, const
     float8 ly = r * sphi;
     float8 lz = sqrt(fmax(1.0f - u1, 0.0f));
     float nx = geo[i], ny = geo[n + i], nz = geo[2 * n + i];
-    float3 o = ib_gather_origin((float3)(pos[i], pos[n + i], pos[2 * n + i]), (float3)(nx, ny, nz), eps);
+    float3 o = ib_gather_origin((float3)(pos[i], pos[n + i], pos[2 * n + i]), (float3)(nx, ny, nz), eps,
+                                extent, mag_max);
     vstore8((float8)(o.x - shift.x), t, org);
     vstore8((float8)(o.y - shift.y), t, org + n_rays);
     vstore8((float8)(o.z - shift.z), t, org + 2 * n_rays);

@@ -159,3 +159,39 @@ def test_gather_accumulate_matches_twin_and_halves(runner):
     r.launch("gather_accumulate", n, np.int32(n), np.int32(lk), r.to_device(np.ascontiguousarray(hits.T)), out)
     got = r.read(out, np.empty((n, 8), np.float32))
     np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-5)
+
+
+def test_gather_origins_carry_each_points_own_error_bound(runner):
+    # eps = 0: each point moves off its surface by its own bound, pbrt's rule as the shadow rays
+    # use it: d = dot(|n|, err), err_c = 2^-23 |p_c| + 2^-18 m, with m bounding the corners of the
+    # point's triangle by min(max_c |p_c| + extent, mag_max)
+    rng = np.random.default_rng(4)
+    lk = 4
+    n = 400
+    scale = np.repeat([1.0, 30.0, 1000.0, 4e5], n // 4)[:, None]        # metres from the scene centre
+    pos = (rng.uniform(-1, 1, (n, 3)) * scale).astype(np.float32)
+    _, geo = _points(rng, n)
+    key = point_keys(0, np.arange(n))
+    tri = np.zeros((1, 16), np.float32)
+    tri[0, 0:3], tri[0, 4:7], tri[0, 8:11] = [-5e5, 0, 0], [0.5, 0, 0], [0, 0.25, 0]
+    extent, mag_max = twin.scene_magnitudes(tri)
+    assert (extent, mag_max) == (0.5, 5e5)            # every point lies within mag_max
+    cl = OpenCLBounce(runner, sobol_2d(1 << (lk - 1)), lk)
+    try:
+        cl.set_scene(tri, np.zeros(1, np.int32), np.zeros((1, 4), np.int32))
+        org, _ = cl.rays(0, pos, geo, key, 1, 0.0, np.zeros(3))
+        o = np.array(org)[::1 << lk].astype(np.float64)
+    finally:
+        cl.close()
+    o_twin, _ = twin.gather_rays(pos, geo, key, sobol_2d(1 << (lk - 1)), lk, 1, 0.0, np.zeros(3), extent, mag_max)
+    p, g = pos.astype(np.float64), geo.astype(np.float64)
+    mag = np.minimum(np.abs(p).max(axis=1) + extent, mag_max)
+    bound = (np.abs(g) * (2.0 ** -23 * np.abs(p) + 2.0 ** -18 * mag[:, None])).sum(axis=1)
+    along = np.einsum("ij,ij->i", o - p, g)
+    ulp = np.spacing(np.abs(p).max(axis=1).astype(np.float32)).astype(np.float64)
+    assert (along >= bound * (1 - 1e-5)).all()                  # never inside the bound
+    assert (along <= bound * (1 + 1e-5) + 4 * ulp).all()        # and no farther than rounding
+    np.testing.assert_allclose(o_twin[::1 << lk], o, rtol=1e-6, atol=0, err_msg="kernel and twin")
+    # per point: 1000x farther from the centre is ~1000x the offset (not one scene-wide bound)
+    ratio = np.median(bound[n // 2:3 * n // 4]) / np.median(bound[:n // 4])
+    assert 300 < ratio < 3000

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from ies_bake.device.bounce import OpenCLBounce
-from ies_bake.device.bounce_twin import BounceTwin
+from ies_bake.device.bounce_twin import BounceTwin, scene_magnitudes
 from ies_bake.device.runner import BUILD_OPTIONS, Runner, kernel_source
 from ies_bake.indirect.gather import gather_offset, gather_points_into, triangle_tables
 from ies_bake.indirect.maps import gather_points
@@ -67,7 +67,7 @@ def test_pipelined_gather_is_the_unpipelined_one_bit_for_bit(room, runner, devic
     try:
         pos, geo, keys = _setup(sc, vis, be)
         n = pos.shape[0]
-        eps = gather_offset(vis, None)
+        eps = gather_offset(None)
         # the reference: every point in one batch, start to end
         ref = np.empty((n, 8), np.float32)
         gather_points_into(ref, be, pos, geo, keys, 1, eps, vis.closest_shifted, lk, batch_rays=n * K,
@@ -126,7 +126,7 @@ def test_a_failing_trace_is_raised_after_the_tracer_is_done(room, runner):
 #: kernel must reproduce bit for bit.
 _SCALAR = r"""
 kernel void gather_rays_scalar(const int n_rays, const int lk, const uint bounce, const float eps,
-                               const float4 shift, global const float *pos, global const float *geo,
+                               const float extent, const float mag_max, const float4 shift, global const float *pos, global const float *geo,
                                global const uint *key, global const uint *sobol,
                                global float *org, global float *dir)
 {
@@ -150,7 +150,8 @@ kernel void gather_rays_scalar(const int n_rays, const int lk, const uint bounce
     float ly = r * sin(phi);
     float lz = sqrt(fmax(0.0f, 1.0f - u1));
     float nx = geo[i], ny = geo[n + i], nz = geo[2 * n + i];
-    float3 o = ib_gather_origin((float3)(pos[i], pos[n + i], pos[2 * n + i]), (float3)(nx, ny, nz), eps);
+    float3 o = ib_gather_origin((float3)(pos[i], pos[n + i], pos[2 * n + i]), (float3)(nx, ny, nz), eps,
+                                extent, mag_max);
     org[q] = o.x - shift.x;
     org[n_rays + q] = o.y - shift.y;
     org[2 * n_rays + q] = o.z - shift.z;
@@ -163,8 +164,8 @@ kernel void gather_rays_scalar(const int n_rays, const int lk, const uint bounce
 """
 
 
-@pytest.mark.parametrize("lk", [4, 8, 12])
-def test_eight_wide_gather_rays_are_the_scalar_kernel_bit_for_bit(runner, lk):
+@pytest.mark.parametrize("lk,eps", [(4, 0.0), (8, 3e-5), (12, 0.0)])
+def test_eight_wide_gather_rays_are_the_scalar_kernel_bit_for_bit(runner, lk, eps):
     if "portable" not in runner.device.platform.name.lower():
         pytest.skip("the bit-for-bit claim is about PoCL's vector sincos (other devices: the twin test)")
     cl = runner.cl
@@ -179,8 +180,13 @@ def test_eight_wide_gather_rays_are_the_scalar_kernel_bit_for_bit(runner, lk):
     key = point_keys(1, np.arange(n))
     sob = sobol_2d(1 << (lk - 1))
     be = OpenCLBounce(runner, sob, lk)
+    tri = np.zeros((2, 16), np.float32)
+    tri[:, 0:3], tri[:, 4:7], tri[:, 8:11] = [[-60, 0, 0], [5, 5, 5]], [[1, 2, 0], [0, 0, 3]], [[0, 1, 1], [2, 0, 0]]
+    be.set_scene(tri, np.zeros(2, np.int32), np.zeros((1, 4), np.int32))
+    extent, mag_max = scene_magnitudes(tri)
+    assert (extent, mag_max) == (3.0, 60.0)
     try:
-        org, dirs = be.rays(0, pos, geo, key, 2, 3e-5, np.array([0.25, -1.0, 4.0]))
+        org, dirs = be.rays(0, pos, geo, key, 2, eps, np.array([0.25, -1.0, 4.0]))
         got_o, got_d = np.array(org), np.array(dirs)
     finally:
         be.close()
@@ -191,7 +197,7 @@ def test_eight_wide_gather_rays_are_the_scalar_kernel_bit_for_bit(runner, lk):
     o_buf, d_buf = (cl.Buffer(runner.context, mf.READ_WRITE, size=12 * nr) for _ in range(2))
     sh = np.array([0.25, -1.0, 4.0, 0.0], np.float32)
     scalar(runner.queue, (-(-nr // 256) * 256,), (256,), np.int32(nr), np.int32(lk), np.uint32(2),
-           np.float32(3e-5), sh, *bufs, o_buf, d_buf).wait()
+           np.float32(eps), np.float32(extent), np.float32(mag_max), sh, *bufs, o_buf, d_buf).wait()
     ref_o, ref_d = np.empty((3, nr), np.float32), np.empty((3, nr), np.float32)
     cl.enqueue_copy(runner.queue, ref_o, o_buf)
     cl.enqueue_copy(runner.queue, ref_d, d_buf)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .bounce_twin import scene_magnitudes
 from .runner import Runner
 
 
@@ -21,12 +22,14 @@ class OpenCLBounce:
         self._sobol = runner.to_device(np.ascontiguousarray(sobol, np.uint32))
         self._maps: dict = {}           # slot -> mapped host views of its ray buffers
         self._bufs: dict = {}           # slot -> (origin buffer, direction buffer, rays)
+        self._extent, self._mag_max = 0.0, float(np.inf)     # until set_scene
 
     def set_scene(self, tri: np.ndarray, tri_map: np.ndarray, maps: np.ndarray) -> None:
         """tri (F, 16) float32, tri_map (F,) int32, maps (M, 4) int32: uploaded once per bake."""
         r = self.runner
         self._tri, self._tri_map, self._mapinfo = (r.to_device(np.ascontiguousarray(a)) for a in
                                                     (tri, tri_map, maps))
+        self._extent, self._mag_max = scene_magnitudes(tri)   # bound each point's ray offset
 
     def set_atlas(self, atlas: np.ndarray) -> None:
         """atlas (texels, 4) float32 radiosity, lm/m^2: uploaded once per bounce."""
@@ -40,7 +43,7 @@ class OpenCLBounce:
 
     def gather(self, pos, geo, key, bounce: int, eps: float, shift, trace) -> np.ndarray:
         """The mean over K rays per point: pos/geo (n, 3) float32 (metres, unit), key (n,) uint32,
-        eps metres, shift (3,) the tracer's centre, trace(org, dir) -> (n K,) int32 closest hits.
+        eps: the origin offset in metres, or 0 for each point's own error bound, shift (3,) the tracer's centre, trace(org, dir) -> (n K,) int32 closest hits.
         Returns (n, 8) float32 as ``gather_accumulate`` writes it. One batch, start to end: the
         unpipelined order (indirect.pipeline overlaps :meth:`rays`, the trace and :meth:`lookup`)."""
         n = int(pos.shape[0])
@@ -64,7 +67,8 @@ class OpenCLBounce:
         self._bufs[slot] = (bo, bd, nr)
         sh = np.zeros(4, np.float32)
         sh[:3] = shift
-        r.launch("gather_rays", nr >> 3, np.int32(nr), np.int32(lk), np.uint32(bounce), np.float32(eps), sh,
+        r.launch("gather_rays", nr >> 3, np.int32(nr), np.int32(lk), np.uint32(bounce), np.float32(eps),
+                 np.float32(self._extent), np.float32(self._mag_max), sh,
                  self._soa("gather_pos", pos), self._soa("gather_geo", geo),
                  r.upload("gather_key", np.ascontiguousarray(key, np.uint32)), self._sobol, bo, bd)
         views = []

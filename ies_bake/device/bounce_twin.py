@@ -6,20 +6,42 @@ from __future__ import annotations
 import numpy as np
 
 from ..indirect.qmc import mix32
+from ..visibility import offset_ray_origin, position_error
 
 _F = np.float32
 
 
-def gather_origin(p: np.ndarray, n: np.ndarray, eps: float) -> np.ndarray:
-    """Gather-ray origins, (n, 3) float32 metres: points moved ``eps`` m along their unit geometric
-    normals (twin of the kernel's ``ib_gather_origin``, the one place the offset is made)."""
-    return (p + _F(eps) * n).astype(np.float32)
+def scene_magnitudes(tri) -> tuple[float, float]:
+    """(extent, mag_max) of the gather triangles ``tri`` (F, 16) (layout of ``gather_hits``),
+    float32 metres, scene frame: the longest edge (largest coordinate difference of two corners)
+    and the largest coordinate magnitude of any corner. A point on a triangle has corners no
+    larger than its own magnitude plus ``extent``, and none larger than ``mag_max``."""
+    t = np.asarray(tri, np.float32)
+    if t.shape[0] == 0:
+        return 0.0, 0.0
+    v0, e1, e2 = t[:, 0:3], t[:, 4:7], t[:, 8:11]
+    extent = max(float(np.abs(e1).max()), float(np.abs(e2).max()), float(np.abs(e2 - e1).max()))
+    mag = max(float(np.abs(v0).max()), float(np.abs(v0 + e1).max()), float(np.abs(v0 + e2).max()))
+    return float(np.float32(extent)), float(np.float32(mag))
 
 
-def gather_rays(pos, geo, key, sobol, lk: int, bounce: int, eps: float, shift):
+def gather_origin(p: np.ndarray, n: np.ndarray, eps: float, extent: float = 0.0,
+                  mag_max: float = np.inf) -> np.ndarray:
+    """Gather-ray origins, (n, 3) float32 metres: points off their surface along their unit
+    geometric normals by their own error bound (visibility.offset_ray_origin with
+    position_error, at the magnitude min(max_c |p_c| + extent, mag_max) bounding the corners of
+    the point's triangle), or by ``eps`` metres when eps > 0 (twin of the kernel's
+    ``ib_gather_origin``, the one place the offset is made)."""
+    p, n = np.asarray(p, np.float32), np.asarray(n, np.float32)
+    m = np.minimum(np.abs(p).max(axis=1) + _F(extent), _F(mag_max)) if p.size else np.zeros(0, _F)
+    return offset_ray_origin(p, position_error(p, m), n, bias=float(eps) if eps > 0 else None)
+
+
+def gather_rays(pos, geo, key, sobol, lk: int, bounce: int, eps: float, shift, extent: float = 0.0,
+                mag_max: float = np.inf):
     """Twin of ``gather_rays``: origins (n K, 3) relative to ``shift`` and unit directions
     (n K, 3), float32, point-major (ray q = i K + j). pos/geo (n, 3) float32, key (n,) uint32,
-    sobol (K/2, 2) uint32."""
+    sobol (K/2, 2) uint32; eps, extent, mag_max as for :func:`gather_origin`."""
     pos, geo = np.asarray(pos, np.float32), np.asarray(geo, np.float32)
     n, K = pos.shape[0], 1 << lk
     j = np.arange(K)
@@ -43,7 +65,7 @@ def gather_rays(pos, geo, key, sobol, lk: int, bounce: int, eps: float, shift):
     bt = (b, sg + ny * ny * a, -ny)
     n3 = (nx, ny, nz)
     d = np.stack([t[c] * lx + bt[c] * ly + n3[c] * lz for c in range(3)], axis=-1).reshape(-1, 3)
-    o = gather_origin(pos, geo, eps) - np.asarray(shift, np.float32)[:3]
+    o = gather_origin(pos, geo, eps, extent, mag_max) - np.asarray(shift, np.float32)[:3]
     return np.repeat(o, K, axis=0).astype(np.float32), d.astype(np.float32)
 
 
@@ -113,9 +135,11 @@ class BounceTwin:
     def __init__(self, sobol: np.ndarray, lk: int):
         self.sobol, self.lk = np.asarray(sobol, np.uint32), int(lk)
         self._slots: dict = {}          # slot -> (origins, directions) awaiting their lookup
+        self.extent, self.mag_max = 0.0, float(np.inf)       # until set_scene
 
     def set_scene(self, tri, tri_map, maps) -> None:
         self.tri, self.tri_map, self.maps = tri, tri_map, maps
+        self.extent, self.mag_max = scene_magnitudes(tri)
 
     def set_atlas(self, atlas) -> None:
         self.atlas = atlas
@@ -125,7 +149,8 @@ class BounceTwin:
         return self.lookup(0, trace(org, dirs), int(np.asarray(pos).shape[0]))
 
     def rays(self, slot: int, pos, geo, key, bounce: int, eps: float, shift):
-        org, dirs = gather_rays(pos, geo, key, self.sobol, self.lk, bounce, eps, shift)
+        org, dirs = gather_rays(pos, geo, key, self.sobol, self.lk, bounce, eps, shift, self.extent,
+                                self.mag_max)
         self._slots[slot] = (org, dirs)
         return org, dirs
 

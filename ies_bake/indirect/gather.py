@@ -41,7 +41,7 @@ from ..outputs.dilate import dilate
 from ..analysis.stats import area_stats
 from ..scene import materials
 from ..settings import check_rays
-from ..visibility import POSITION_ERROR, TRACER_ERROR, EmbreeVisibility
+from ..visibility import EmbreeVisibility
 from .maps import build_atlas, gather_points, surface_maps_of, upsample_weights
 from .pipeline import gather_batches
 from .qmc import point_keys, sobol_2d
@@ -117,17 +117,12 @@ def gather_points_into(out, backend, pos, geo, keys, bounce: int, eps: float, tr
                    pipelined=pipelined)
 
 
-def gather_offset(vis, shadow_bias: float | None) -> float:
+def gather_offset(shadow_bias: float | None) -> float:
     """Gather-ray origin offset along the geometric normal, metres: ``shadow_bias`` when the user
-    fixed one, else the floating-point error bound of visibility's offset rule
-    (``POSITION_ERROR`` and ``TRACER_ERROR``) taken at the largest coordinate magnitude of the
-    scene frame, times sqrt(3) for the dot product with the normal and 2 for safety. One bound for
-    every gather point (a per-point bound like the shadow rays' is left for later): it is never
-    smaller than any point's own bound, and at most a few micrometres in a 100 m scene."""
-    if shadow_bias:
-        return float(shadow_bias)
-    m = float(np.max(np.abs(vis.positions))) if vis.positions.size else 1.0
-    return 2.0 * np.sqrt(3.0) * (POSITION_ERROR + TRACER_ERROR) * max(m, 1e-3)
+    fixed one, else 0, which tells the ray kernel to move each point by its own floating-point
+    error bound (the shadow rays' rule, visibility.offset_ray_origin, at a bound on the magnitude
+    of the point's triangle: ``ib_gather_origin`` in kernels/bounce.cl)."""
+    return float(shadow_bias) if shadow_bias else 0.0
 
 
 def gather_indirect(scene, results, settings, vis, runner, eps: float | None, stages, *, surface_maps=None,
@@ -153,7 +148,7 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
         with stages("bvh_build"):
             vis = EmbreeVisibility(scene, threads=settings.threads)
     if eps is None:
-        eps = gather_offset(vis, settings.shadow_bias)
+        eps = gather_offset(settings.shadow_bias)
     rep = IndirectReport()
     backend = bounce_backend(runner, sobol_2d(K // 2), lk)
     try:
