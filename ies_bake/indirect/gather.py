@@ -222,7 +222,8 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
                     img = np.zeros((r.height * r.width, 3), np.float32)
                     img[it.texels] = e
                     energy += float((e.mean(axis=1) * it.fine.area[it.texels]).sum())
-                    E_prev[i] = dilate(img.reshape(r.height, r.width, 3), r.coverage, max(2, settings.padding))
+                    # the next radiosity map reads E_k at it.texels only (it dilates B itself)
+                    E_prev[i] = img.reshape(r.height, r.width, 3)
             rep.bounces.append({"bounce": k, "energy_lm": energy, "seconds": time.perf_counter() - t0})
         rep.gather_points = int(sum(it.pts.pix.shape[0] + it.direct_rows.shape[0] for it in insts))
         with stages("dilate"):
