@@ -43,9 +43,10 @@ class OpenCLBounce:
 
     def gather(self, pos, geo, key, bounce: int, eps: float, shift, trace) -> np.ndarray:
         """The mean over K rays per point: pos/geo (n, 3) float32 (metres, unit), key (n,) uint32,
-        eps: the origin offset in metres, or 0 for each point's own error bound, shift (3,) the tracer's centre, trace(org, dir) -> (n K,) int32 closest hits.
-        Returns (n, 8) float32 as ``gather_accumulate`` writes it. One batch, start to end: the
-        unpipelined order (indirect.pipeline overlaps :meth:`rays`, the trace and :meth:`lookup`)."""
+        eps the origin offset in metres (0: each point's own error bound), shift (3,) the tracer's
+        centre, trace(org, dir) -> (n K,) int32 closest hits. Returns (n, 8) float32 as
+        ``gather_accumulate`` writes it. One batch, start to end: the unpipelined order
+        (indirect.pipeline overlaps :meth:`rays`, the trace and :meth:`lookup`)."""
         n = int(pos.shape[0])
         if n == 0:
             return np.empty((0, 8), np.float32)

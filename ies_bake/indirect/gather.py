@@ -21,7 +21,8 @@ chart borders read gutter values.
 
 Determinism: every ray is keyed by (instance, texel, bounce, half) (qmc.py), each point's K rays
 are summed in one fixed order on the device, and batches are cut only between points, so results
-are bit-identical across runs, tile sizes and thread counts.
+are bit-identical across runs, tile sizes, thread counts and batch sizes, pipelined or not
+(indirect.pipeline: Embree traces batch i while the device builds batch i + 1 and looks up i - 1).
 
 Memory: rays go in batches of RAY_BATCH (2^20 rays, ~85 MB with the second ray slot of the
 pipeline and the hit records); the radiosity
