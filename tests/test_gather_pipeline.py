@@ -203,3 +203,16 @@ def test_eight_wide_gather_rays_are_the_scalar_kernel_bit_for_bit(runner, lk, ep
     cl.enqueue_copy(runner.queue, ref_d, d_buf)
     np.testing.assert_array_equal(_bits(got_o), _bits(ref_o.T))
     np.testing.assert_array_equal(_bits(got_d), _bits(ref_d.T))
+
+
+def test_batches_overlap_only_where_the_kernels_do_not_share_embrees_cores(runner):
+    from types import SimpleNamespace
+
+    from ies_bake.indirect.pipeline import overlaps
+
+    cl = runner.cl
+    assert not overlaps(BounceTwin(sobol_2d(8), 4))                      # numpy on the same cores
+    assert overlaps(OpenCLBounce(runner, sobol_2d(8), 4)) == (not runner.device.type & cl.device_type.CPU)
+    gpu = SimpleNamespace(runner=SimpleNamespace(cl=cl, device=SimpleNamespace(type=cl.device_type.GPU)))
+    cpu = SimpleNamespace(runner=SimpleNamespace(cl=cl, device=SimpleNamespace(type=cl.device_type.CPU)))
+    assert overlaps(gpu) and not overlaps(cpu)

@@ -108,12 +108,13 @@ def bounce_backend(runner, sobol, lk):
 
 
 def gather_points_into(out, backend, pos, geo, keys, bounce: int, eps: float, trace, lk: int, *,
-                       batch_rays: int = RAY_BATCH, pipelined: bool = True) -> None:
+                       batch_rays: int = RAY_BATCH, pipelined: bool | None = None) -> None:
     """``out`` (n, 8) float32 <- the bounce backend's gather of points (pos, geo, keys), in batches
     of at most ``batch_rays`` rays cut between points (a point's result does not depend on its
-    batch), pipelined so that Embree traces one batch while the device builds the next and looks
-    up the last (indirect.pipeline; ``pipelined=False`` runs them one after the other, same bits);
-    ``trace(org, dirs)`` is the closest-hit query, called from a helper thread."""
+    batch). ``pipelined``: Embree traces one batch (from a helper thread) while the device builds
+    the next and looks up the last; False runs them one after the other, None picks
+    (indirect.pipeline.overlaps: pipelined on a GPU, not on the CPU Embree traces on). Same bits
+    either way. ``trace(org, dirs)`` is the closest-hit query."""
     gather_batches(out, backend, pos, geo, keys, bounce, eps, trace, lk, batch_rays=batch_rays,
                    pipelined=pipelined)
 

@@ -1,5 +1,6 @@
 """The gather's batch pipeline: Embree traces batch i while the device builds the rays of batch
-i + 1 and looks up and accumulates the hits of batch i - 1.
+i + 1 and looks up and accumulates the hits of batch i - 1 (on devices other than the CPU that
+traces: see :func:`overlaps`).
 
 Every batch holds whole gather points (batches are cut only between points), and each stage of a
 batch sees exactly the inputs it sees when the batches run one after the other: the rays of a
@@ -29,16 +30,31 @@ def batch_spans(n_points: int, lk: int, batch_rays: int = RAY_BATCH) -> list[tup
     return [(a, min(n_points, a + step)) for a in range(0, n_points, step)]
 
 
+def overlaps(backend) -> bool:
+    """Whether pipelining pays for ``backend``: only where its kernels run on other hardware than
+    Embree's tracing threads (an OpenCL GPU). On a CPU device (PoCL) or the numpy twin both
+    stages already keep every core busy, and overlapping them made the gather slower: on the
+    2-core VM the pipelined batches took ~10 % more CPU time for no shorter wall time (the BVH
+    traversal and the hit lookup's random reads of the triangle table and the atlas evict each
+    other from the 2 MB L2; benchmarks/README.md, bounced light)."""
+    runner = getattr(backend, "runner", None)
+    if runner is None:
+        return False
+    return not (runner.device.type & runner.cl.device_type.CPU)
+
+
 def gather_batches(out, backend, pos, geo, keys, bounce: int, eps: float, trace, lk: int, *,
-                   batch_rays: int = RAY_BATCH, pipelined: bool = True, shift=None) -> None:
+                   batch_rays: int = RAY_BATCH, pipelined: bool | None = None, shift=None) -> None:
     """``out`` (n, 8) float32 <- the backend's gather records of points (pos, geo, keys) (see
     indirect.gather.gather_points_into), in batches of at most ``batch_rays`` rays.
 
     pipelined : overlap the batches (trace of batch i on a helper thread while the host looks up
     batch i - 1 and builds batch i + 1); False runs each batch start to end with
-    ``backend.gather``. Both give the same bits. shift : (3,) the tracer's centre (zero: the rays
-    are in the scene frame)."""
+    ``backend.gather``; None: :func:`overlaps`. Both give the same bits. shift : (3,) the
+    tracer's centre (zero: the rays are in the scene frame)."""
     shift = np.zeros(3) if shift is None else shift
+    if pipelined is None:
+        pipelined = overlaps(backend)
     spans = batch_spans(pos.shape[0], lk, batch_rays)
     if not pipelined or len(spans) < 2:
         for a, b in spans:
