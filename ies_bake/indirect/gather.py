@@ -21,9 +21,11 @@ chart borders read gutter values.
 
 Determinism: every ray is keyed by (instance, texel, bounce, half) (qmc.py), each point's K rays
 are summed in one fixed order on the device, and batches are cut only between points, so results
-are bit-identical across runs, tile sizes and thread counts.
+are bit-identical across runs, tile sizes, thread counts and batch sizes, pipelined or not
+(indirect.pipeline: Embree traces batch i while the device builds batch i + 1 and looks up i - 1).
 
-Memory: rays go in batches of RAY_BATCH (2^20 rays, ~60 MB with their hit records); the radiosity
+Memory: rays go in batches of RAY_BATCH (2^20 rays, ~85 MB with the second ray slot of the
+pipeline and the hit records); the radiosity
 atlas holds every instance's full map as float4 (16 bytes a texel: a 4096^2 map is 256 MiB, the
 budget 2 GiB); per instance the surface maps keep ~60 bytes a full-resolution texel while it is
 processed.
@@ -41,8 +43,9 @@ from ..analysis.stats import area_stats
 from ..scene import materials
 from ..scene.groups import EMISSIVE
 from ..settings import check_rays
-from ..visibility import POSITION_ERROR, TRACER_ERROR, EmbreeVisibility
+from ..visibility import EmbreeVisibility
 from .maps import build_atlas, gather_points, surface_maps_of, upsample_weights
+from .pipeline import gather_batches
 from .qmc import point_keys, sobol_2d
 
 
@@ -106,38 +109,30 @@ def bounce_backend(runner, sobol, lk):
     return OpenCLBounce(runner, sobol, lk)
 
 
-def gather_points_into(out, backend, pos, geo, keys, bounce: int, eps: float, trace, lk: int) -> None:
+def gather_points_into(out, backend, pos, geo, keys, bounce: int, eps: float, trace, lk: int, *,
+                       batch_rays: int = RAY_BATCH, pipelined: bool | None = None) -> None:
     """``out`` (n, 8) float32 <- the bounce backend's gather of points (pos, geo, keys), in batches
-    of at most RAY_BATCH rays cut between points (a point's result does not depend on its batch);
-    ``trace(org, dirs)`` is the closest-hit query."""
-    shift = np.zeros(3)                                # rays are in the scene frame already
-    step = max(1, RAY_BATCH >> lk)
-    for a in range(0, pos.shape[0], step):
-        b = min(pos.shape[0], a + step)
-        out[a:b] = backend.gather(pos[a:b], geo[a:b], keys[a:b], bounce, eps, shift, trace)
+    of at most ``batch_rays`` rays cut between points (a point's result does not depend on its
+    batch). ``pipelined``: Embree traces one batch (from a helper thread) while the device builds
+    the next and looks up the last; False runs them one after the other, None picks
+    (indirect.pipeline.overlaps: pipelined on a GPU, not on the CPU Embree traces on). Same bits
+    either way. ``trace(org, dirs)`` is the closest-hit query."""
+    gather_batches(out, backend, pos, geo, keys, bounce, eps, trace, lk, batch_rays=batch_rays,
+                   pipelined=pipelined)
 
 
 def gather_groups_into(out, backend, pos, geo, keys, bounce: int, eps: float, trace, lk: int) -> None:
     """:func:`gather_points_into` for the total and every group atlas over the same rays:
-    ``out`` (1 + G, n, 8) float32 <- the bounce backend's ``gather_groups``."""
-    shift = np.zeros(3)
-    step = max(1, RAY_BATCH >> lk)
-    for a in range(0, pos.shape[0], step):
-        b = min(pos.shape[0], a + step)
-        out[:, a:b] = backend.gather_groups(pos[a:b], geo[a:b], keys[a:b], bounce, eps, shift, trace)
+    ``out`` (1 + G, n, 8) float32 (the total first)."""
+    gather_batches(out, backend, pos, geo, keys, bounce, eps, trace, lk, groups=True)
 
 
-def gather_offset(vis, shadow_bias: float | None) -> float:
+def gather_offset(shadow_bias: float | None) -> float:
     """Gather-ray origin offset along the geometric normal, metres: ``shadow_bias`` when the user
-    fixed one, else the floating-point error bound of visibility's offset rule
-    (``POSITION_ERROR`` and ``TRACER_ERROR``) taken at the largest coordinate magnitude of the
-    scene frame, times sqrt(3) for the dot product with the normal and 2 for safety. One bound for
-    every gather point (a per-point bound like the shadow rays' is left for later): it is never
-    smaller than any point's own bound, and at most a few micrometres in a 100 m scene."""
-    if shadow_bias:
-        return float(shadow_bias)
-    m = float(np.max(np.abs(vis.positions))) if vis.positions.size else 1.0
-    return 2.0 * np.sqrt(3.0) * (POSITION_ERROR + TRACER_ERROR) * max(m, 1e-3)
+    fixed one, else 0, which tells the ray kernel to move each point by its own floating-point
+    error bound (the shadow rays' rule, visibility.offset_ray_origin, at a bound on the magnitude
+    of the point's triangle: ``ib_gather_origin`` in kernels/bounce.cl)."""
+    return float(shadow_bias) if shadow_bias else 0.0
 
 
 def gather_indirect(scene, results, settings, vis, runner, eps: float | None, stages, *, surface_maps=None,
@@ -172,7 +167,7 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
         with stages("bvh_build"):
             vis = EmbreeVisibility(scene, threads=settings.threads)
     if eps is None:
-        eps = gather_offset(vis, settings.shadow_bias)
+        eps = gather_offset(settings.shadow_bias)
     rep = IndirectReport()
     backend = bounce_backend(runner, sobol_2d(K // 2), lk)
     try:
@@ -206,18 +201,19 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
                 return vis.closest_shifted(org, dirs)
 
         def run(pos, geo, keys, bounce):
-            if remote is not None:
+            # "gather_points": every gather (the coarse points in "gather", the texels gathered
+            # directly inside "upsample"), the time the gather's rays/s is measured over
+            with stages("gather_points"):
                 rep.rays += pos.shape[0] * K
-                return remote.gather(pos, geo, keys, bounce, eps)
-            if ng:
-                out = np.empty((1 + ng, pos.shape[0], 8), np.float32)
-                gather_groups_into(out, backend, pos, geo, keys, bounce, eps, trace, lk)
-                rep.rays += pos.shape[0] * K
+                if remote is not None:
+                    return remote.gather(pos, geo, keys, bounce, eps)
+                if ng:
+                    out = np.empty((1 + ng, pos.shape[0], 8), np.float32)
+                    gather_groups_into(out, backend, pos, geo, keys, bounce, eps, trace, lk)
+                    return out
+                out = np.empty((pos.shape[0], 8), np.float32)
+                gather_points_into(out, backend, pos, geo, keys, bounce, eps, trace, lk)
                 return out
-            out = np.empty((pos.shape[0], 8), np.float32)
-            gather_points_into(out, backend, pos, geo, keys, bounce, eps, trace, lk)
-            rep.rays += pos.shape[0] * K
-            return out
 
         E_prev = [r.irradiance for r in results]          # dilated E_0, lux
         for k in range(1, settings.bounces + 1):
@@ -296,7 +292,8 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
                     img = np.zeros((r.height * r.width, 3), np.float32)
                     img[it.texels] = e
                     energy += float((e.mean(axis=1) * it.fine.area[it.texels]).sum())
-                    E_prev[i] = dilate(img.reshape(r.height, r.width, 3), r.coverage, max(2, settings.padding))
+                    # the next radiosity map reads E_k at it.texels only (it dilates B itself)
+                    E_prev[i] = img.reshape(r.height, r.width, 3)
             rep.bounces.append({"bounce": k, "energy_lm": energy, "seconds": time.perf_counter() - t0})
         rep.gather_points = int(sum(it.pts.pix.shape[0] + it.direct_rows.shape[0] for it in insts))
         with stages("dilate"):
