@@ -381,7 +381,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
     _check_lightmap_budget(scene, sizes, settings)
     groups = light_groups(scene, settings.light_groups)
     if groups is not None:
-        check_groups(scene, groups, settings, client, sizes)
+        check_groups(scene, groups, settings, sizes)
 
     # One helper thread takes the single-threaded work that can overlap the main thread's: the
     # BVH build while the profiles are resampled, the kernels built and the first band

@@ -7,10 +7,11 @@ the local bake.
             backend, profile grids, triangle magnitudes, built once and reused by every task
             (the BVH on a helper thread while the program is built and the first band rasterised);
             per task: each band rasterised and baked by bake.bake_band (the local code path) into
-            a Lightmap holding only the band's rows; then the statistics' texel areas of the
-            task's rows (analysis.stats.texel_areas(rows=), bit for bit those rows of the whole
-            map's)
-            an instance wholly in one task is finished there (dilation, statistics)
+            a Lightmap holding only the band's rows (and, with light groups, each group's rows:
+            the worker's TileRun holds the groups as the local bake's does); then the
+            statistics' texel areas of the task's rows (analysis.stats.texel_areas(rows=), bit
+            for bit those rows of the whole map's)
+            an instance wholly in one task is finished there (dilation, statistics, group layers)
     client: parts and areas merged by (instance, rows) as tasks finish, each instance then
             finished (dilate, area-weighted stats) in scene order exactly as locally, or handed
             on as the worker finished it
@@ -24,7 +25,9 @@ Bounces: one pass over the cluster a bounce. The client makes the bounce's radio
 the previous bounce's maps (indirect.gather, as locally) and broadcasts it; each gather's points
 are split into spans run as :func:`gather_span` tasks by the same batch code
 (indirect.gather.gather_points_into), whose points' records do not depend on their batch, and
-joined in point order.
+joined in point order. With light groups every group's radiosity atlas is broadcast beside the
+total's and a span returns the (1 + G, n, 8) records of indirect.gather.gather_groups_into (the
+total first), as the local gather makes them.
 
 Calculation grids: their points are split into spans run as :func:`grid_span` tasks
 (analysis.grids.evaluate, the local code; a point's value does not depend on its span) and joined
@@ -57,10 +60,11 @@ from .analysis.stats import texel_areas
 from .bake import Lightmap, TileRun, bake_band, finish_lightmap, hand_on, tile_limit, visibility_and_culler
 from .device import make_backend, pack_lights
 from .errors import BakeError, IesBakeError
-from .indirect.gather import bounce_backend, gather_points_into, triangle_tables
+from .indirect.gather import bounce_backend, gather_groups_into, gather_points_into, triangle_tables
 from .indirect.qmc import sobol_2d
 from .layout import band_jobs
 from .raster.spans import Rasterizer
+from .scene.groups import light_groups
 from .settings import check_rays
 from .timing import Stages
 from .visibility import triangle_magnitudes
@@ -116,6 +120,11 @@ class _WorkerScene:
         self.atlas_key = None           # the radiosity atlas it holds
         self.run = TileRun(settings, self.backend, None, float(settings.shadow_bias or 0.0), pack.count,
                            tile_limit(settings, pack.count), Stages(), None)
+        # the groups are a function of the scene and settings only: the client's, without sending them
+        groups = light_groups(scene, settings.light_groups)
+        if groups is not None:
+            self.run.groups, self.run.members = groups, groups.members(pack)
+        self.group_names = groups.names if groups is not None else ()
         self.magnitudes: dict[int, np.ndarray] = {}
         self.raster: tuple | None = None    # (instance index, Rasterizer) of the last instance
 
@@ -144,10 +153,11 @@ class _WorkerScene:
         inst = self.scene.instances[i]
         if i not in self.magnitudes:
             self.magnitudes[i] = triangle_magnitudes(inst.positions, inst.triangles)
-        return Lightmap(i, inst, W, H, rows=(r0, r1), magnitudes=self.magnitudes[i])
+        return Lightmap(i, inst, W, H, rows=(r0, r1), magnitudes=self.magnitudes[i], group_names=self.group_names)
 
-    def gather(self, atlas_key: str, info, atlas, pos, geo, keys, bounce: int, eps: float) -> np.ndarray:
-        """(n, 8) gather records of these points against the atlas (indirect.gather, same code)."""
+    def gather(self, atlas_key: str, info, atlases: list, pos, geo, keys, bounce: int, eps: float) -> np.ndarray:
+        """Gather records of these points (indirect.gather, same code): (n, 8) against the total's
+        atlas ``atlases[0]``, or with group atlases after it (1 + G, n, 8), the total first."""
         if self.bounce is None:
             lk = check_rays(self.settings.indirect_rays)
             self.lk = lk
@@ -155,8 +165,15 @@ class _WorkerScene:
             self.tables = triangle_tables(self.scene, self.visibility())
         if self.atlas_key != atlas_key:
             self.bounce.set_scene(*self.tables, info)
-            self.bounce.set_atlas(atlas)
+            if len(atlases) > 1:
+                self.bounce.set_atlas(atlases[0], atlases[1:])
+            else:
+                self.bounce.set_atlas(atlases[0])
             self.atlas_key = atlas_key
+        if len(atlases) > 1:
+            out = np.empty((len(atlases), pos.shape[0], 8), np.float32)
+            gather_groups_into(out, self.bounce, pos, geo, keys, bounce, eps, self.vis.closest_shifted, self.lk)
+            return out
         out = np.empty((pos.shape[0], 8), np.float32)
         gather_points_into(out, self.bounce, pos, geo, keys, bounce, eps, self.vis.closest_shifted, self.lk)
         return out
@@ -190,9 +207,9 @@ def bake_span(scene, settings, token: str, sizes: list, span: list) -> dict:
     """The task: bands ``span`` [(instance, r0, r1)] of the scene baked on this worker.
 
     Returns {"parts": [(i, r0, r1, img (rows*W, 3) float32 lux, cov (rows*W,) float32,
-    counts)], "areas": [(i, R0, R1, (R1 - R0, W) float64 m^2 texel areas of the span's rows of
+    counts, groups (G, rows*W, 3) float32 lux of each light group, or None without groups)], "areas": [(i, R0, R1, (R1 - R0, W) float64 m^2 texel areas of the span's rows of
     instance i)] for instances not finished here, "finished": [(i, InstanceResult)] of instances
-    wholly in the span (dilated, with stats, not yet handed on), "totals": this task's counters,
+    wholly in the span (dilated, with stats and group layers, not yet handed on), "totals": this task's counters,
     "worker": address, "seconds": wall seconds,
     "stages": worker stage seconds, "device": the backend's description, "bytes": result array bytes}."""
     t0 = time.perf_counter()
@@ -225,7 +242,7 @@ def bake_span(scene, settings, token: str, sizes: list, span: list) -> dict:
             lm = whole.get(i) or ws.lightmap(i, *sizes[i], r0, r1)
             bake_band(run, tex, lm)
             if i not in whole:
-                parts.append((i, r0, r1, lm.img, lm.cov, dict(lm.counts)))
+                parts.append((i, r0, r1, lm.img, lm.cov, dict(lm.counts), lm.groups))
         # the statistics' texel areas of the task's rows (geometry only): computed here they
         # spread over the cluster, and the client keeps only dilation and the weighted sums.
         # After the bands, not beside them: both threads would contend for the GIL (measured).
@@ -239,21 +256,24 @@ def bake_span(scene, settings, token: str, sizes: list, span: list) -> dict:
         areas = [a for a in areas if a[0] not in dict(finished)]
         totals = {k: run.totals[k] - before[k] for k in run.totals}
         stages = {k: v - stages_before.get(k, 0.0) for k, v in run.stages.seconds.items()}
-    nbytes = (sum(p[3].nbytes + p[4].nbytes for p in parts) + sum(a[3].nbytes for a in areas)
-              + sum(r.irradiance.nbytes + r.coverage.nbytes for _, r in finished))
+    nbytes = (sum(p[3].nbytes + p[4].nbytes + (p[6].nbytes if p[6] is not None else 0) for p in parts)
+              + sum(a[3].nbytes for a in areas)
+              + sum(r.irradiance.nbytes + r.coverage.nbytes + sum(v.nbytes for v in r.layers.values())
+                    for _, r in finished))
     return {"parts": parts, "areas": areas, "finished": finished, "totals": totals, "worker": _address(),
             "seconds": time.perf_counter() - t0, "stages": {"setup": setup, **stages},
             "device": dict(ws.backend.description), "bytes": int(nbytes)}
 
 
-def gather_span(scene, settings, token: str, atlas_key: str, info, atlas, pos, geo, keys, bounce: int,
+def gather_span(scene, settings, token: str, atlas_key: str, info, atlases, pos, geo, keys, bounce: int,
                 eps: float) -> dict:
     """The task of a bounce: gather records (n, 8) float32 of points [pos, geo, keys] against the
-    bounce's radiosity atlas (scattered once a bounce, ``atlas_key`` its key)."""
+    bounce's radiosity atlas ``atlases[0]``, or (1 + G, n, 8) with the light groups' atlases
+    after it (the total first); scattered once a bounce, ``atlas_key`` the first one's key."""
     t0 = time.perf_counter()
     ws = _worker_scene(token, scene, settings)
     with ws.lock:
-        out = ws.gather(atlas_key, info, atlas, pos, geo, keys, bounce, eps)
+        out = ws.gather(atlas_key, info, list(atlases), pos, geo, keys, bounce, eps)
     return {"out": out, "worker": _address(), "seconds": time.perf_counter() - t0, "bytes": int(out.nbytes)}
 
 
@@ -326,6 +346,7 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
         for i, _, _ in span:
             remaining[i] += 1
     maps: dict[int, Lightmap] = {}
+    names = run.groups.names if run.groups is not None else ()     # the workers' groups (the same function)
     results: list = []
     done = False
     workers: dict[str, dict] = {}
@@ -345,14 +366,17 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
                         areas[i] = np.zeros((H, W)) if (r0, r1) != (0, H) else a
                     if (r0, r1) != (0, H):
                         areas[i][r0:r1] = a
-                for i, r0, r1, img, cov, counts in res["parts"]:
+                for i, r0, r1, img, cov, counts, groups in res["parts"]:
                     lm = maps.get(i)
                     if lm is None:
                         W, H = sizes[i]
-                        lm = maps[i] = Lightmap(i, scene.instances[i], W, H, magnitudes=np.empty(0, np.float32))
+                        lm = maps[i] = Lightmap(i, scene.instances[i], W, H, magnitudes=np.empty(0, np.float32),
+                                                group_names=names)
                     W = lm.W
                     lm.img[r0 * W:r1 * W] = img
                     lm.cov[r0 * W:r1 * W] = cov
+                    if lm.groups is not None:
+                        lm.groups[:, r0 * W:r1 * W] = groups
                     for k, v in counts.items():
                         lm.counts[k] += v
                     remaining[i] -= 1
@@ -375,7 +399,7 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
                         results.append(hand_on(run, finished.pop(i)))
                         continue
                     lm = maps.pop(i, None) or Lightmap(i, scene.instances[i], *sizes[i],
-                                                       magnitudes=np.empty(0, np.float32))
+                                                       magnitudes=np.empty(0, np.float32), group_names=names)
                     results.append(finish_lightmap(run, lm, areas=areas.pop(i, None)))
                 del index[fut.key]
         done = True
@@ -393,8 +417,9 @@ def bake_tasks(client, run: TileRun, scene, sizes: list, tasks: list) -> tuple[l
 
 
 class RemoteGather:
-    """indirect.gather_indirect's ``remote``: each bounce's atlas broadcast once, each gather's
-    points split into spans run as :func:`gather_span` tasks and joined in point order; and
+    """indirect.gather_indirect's ``remote``: each bounce's atlas (and light groups' atlases)
+    broadcast once, each gather's points split into spans run as :func:`gather_span` tasks and
+    joined in point order; and
     analysis.grids.bake_grids' ``direct``: grid points split the same way into :func:`grid_span`
     tasks."""
 
@@ -406,24 +431,31 @@ class RemoteGather:
 
     def __init__(self, client, scene_f, settings, report: dict):
         self.client, self.scene_f, self.settings, self.report = client, scene_f, settings, report
-        self.atlas_f = None
+        self.atlas_f: list = []          # futures of the total's atlas, then each group's
         self.info = None
         report["bounce_tasks"] = 0
 
-    def set_atlas(self, info, atlas) -> None:
+    def set_atlas(self, info, atlas, groups=()) -> None:
+        """The bounce's (texels, 4) float32 radiosity atlas of the total and ``groups``, one atlas
+        of the same layout per light group (gather then returns (1 + G, n, 8)), broadcast."""
         old = self.atlas_f
-        self.atlas_f = self.client.scatter(atlas, broadcast=True, hash=False)
+        self.atlas_f = self.client.scatter([atlas, *groups], broadcast=True, hash=False)
         self.info = info
-        if old is not None:
-            self.client.cancel([old])
+        if old:
+            self.client.cancel(old)
 
     def gather(self, pos, geo, keys, bounce: int, eps: float) -> np.ndarray:
-        key = self.atlas_f.key
+        """(n, 8) float32 gather records of the points, or (1 + G, n, 8) when the last
+        :meth:`set_atlas` had G group atlases: the total first, as gather_groups_into."""
+        key = self.atlas_f[0].key
         outs = self._spans(pos.shape[0], self.MIN_POINTS, lambda a, b: (
             gather_span, self.scene_f, self.settings, self.scene_f.key, key, self.info, self.atlas_f,
             pos[a:b], geo[a:b], keys[a:b], bounce, float(eps)))
         self.report["bounce_tasks"] += len(outs)
-        return np.concatenate(outs) if outs else np.empty((0, 8), np.float32)
+        ng = len(self.atlas_f) - 1
+        if not outs:
+            return np.empty((1 + ng, 0, 8) if ng else (0, 8), np.float32)
+        return np.concatenate(outs, axis=-2)
 
     def evaluate(self, points, normals) -> np.ndarray:
         """(n, 3) float32 direct lux at grid points (analysis.grids.evaluate, on the workers)."""
@@ -453,7 +485,7 @@ class RemoteGather:
         return [r["out"] for r in outs]
 
     def close(self) -> None:
-        self.client.cancel([f for f in (self.scene_f, self.atlas_f) if f is not None])
+        self.client.cancel([self.scene_f, *self.atlas_f])
 
 
 def _result(fut) -> dict:

@@ -1,6 +1,7 @@
 """Bakes on a Dask cluster (ies_bake.distributed): bit-identical to the local bake with a local
-cluster, an external scheduler + workers and a worker killed mid-bake; clean errors for an
-unreachable scheduler, a cluster without workers, a failing task and workers without ies_bake.
+cluster, an external scheduler + workers and a worker killed mid-bake, light groups (every
+group.* layer, bounces and relighting) included; clean errors for an unreachable scheduler, a
+cluster without workers, a failing task and workers without ies_bake.
 
 Real processes on 127.0.0.1 only, every one bounded by a timeout and killed in ``finally``."""
 from __future__ import annotations
@@ -26,6 +27,9 @@ REPO = Path(__file__).resolve().parents[1]
 #: A small demo bake: ten lightmaps of 16..56 texels a side, a fraction of a second locally.
 BAKE = ["--texel-density", "8", "--no-previews", "--no-viewer"]
 BOUNCE = ["--bounces", "1", "--indirect-rays", "32"]
+#: Light groups by profile (the demo's six) with two bounces: the groups' second bounce gathers
+#: the radiosity of their first
+GROUPS = ["--light-groups", "by-profile", "--bounces", "2", "--indirect-rays", "16"]
 
 
 def _cli(*args, timeout=120):
@@ -93,6 +97,31 @@ def test_local_cluster_cli_is_bit_identical(demo):
     assert rep["gather_rays"] == local["gather_rays"] and rep["gather_points"] == local["gather_points"]
 
 
+def test_light_groups_with_bounces_on_a_cluster_equal_the_local_bake(demo):
+    from ies_bake import relight
+
+    root = demo["root"]
+    local = _bake(demo["scene"], root / "groups_local", *GROUPS)
+    dist = _bake(demo["scene"], root / "groups_w2", "--workers", 2, *GROUPS)
+    names = [g["name"] for g in local["light_groups"]]
+    assert len(names) == 6
+    # every layer (R, G, B, A, direct, indirect, group.<name>) bit for bit, and the files byte for byte
+    _assert_same_exrs(root / "groups_local", root / "groups_w2")
+    assert {f"group.{n}" for n in names} <= set(read_exr(root / "groups_w2" / dist["instances"][0]["exr"]).layers)
+    assert dist["light_groups"] == local["light_groups"]
+    assert dist["instances"] == local["instances"]          # stats["groups"] of every instance included
+    assert all(sorted(i["groups"]) == sorted(names) for i in dist["instances"])
+    d = dist["distributed"]
+    assert d["finished_on_workers"] == len(dist["instances"]) and d["bounce_tasks"] > 1
+    assert dist["gather_rays"] == local["gather_rays"]
+    factors = {names[0]: 0.0, names[2]: 3.0}
+    a, b = relight(root / "groups_local", factors), relight(root / "groups_w2", factors)
+    assert list(a) == list(b) and all(np.array_equal(a[n], b[n]) for n in a)
+    moved = max(np.abs(a[i["name"]] - read_exr(root / "groups_local" / i["exr"]).rgb).max()
+                for i in local["instances"])
+    assert moved > 1.0                      # the factors really change the lightmaps (lux)
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -137,6 +166,11 @@ def test_external_scheduler_and_workers(demo, tmp_path):
         rep = _bake(demo["scene"], tmp_path / "ext", "--scheduler", sched_file)
         _assert_same_exrs(demo["local"], tmp_path / "ext")
         assert sum(w["tasks"] for w in rep["distributed"]["workers"].values()) == rep["distributed"]["tasks"]
+        # light groups on workers started by hand (they group the lights themselves)
+        _bake(demo["scene"], tmp_path / "groups_local", "--light-groups", "by-node", *BOUNCE)
+        rep = _bake(demo["scene"], tmp_path / "groups_ext", "--light-groups", "by-node", *BOUNCE, "--scheduler", sched_file)
+        _assert_same_exrs(tmp_path / "groups_local", tmp_path / "groups_ext")
+        assert len(rep["light_groups"]) == 7
     finally:
         _stop(procs[::-1])
 
@@ -274,3 +308,48 @@ def test_an_instance_split_over_tasks_equals_the_local_bake():
     for a, b in zip(local.instances, dist.instances):
         assert np.array_equal(a.irradiance, b.irradiance) and np.array_equal(a.coverage, b.coverage), a.name
         assert a.stats == b.stats, a.name
+
+
+def test_grouped_instance_split_over_tasks_with_emission_equals_the_local_bake(monkeypatch):
+    """Group rows joined on the client (a map split over tasks), group atlases gathered on the
+    workers, the ``emissive`` group: equal to the local bake bit for bit, and so is relight()."""
+    from bake_helpers import instance, light, scene, unit_uv_quad
+    from ies_bake import BakeSettings, bake, relight
+    from ies_bake.photometry import isotropic_profile
+    from ies_bake.scene import materials
+
+    def emissive(scene_, index, texels, *, default_albedo=0.5, albedo=None):
+        # the gathers' surface maps are made on the client, so the patch reaches both bakes
+        k = len(texels)
+        emi = np.full((k, 3), 15.0 if scene_.instances[index].name == "lamp_panel" else 0.0, np.float32)
+        return np.full((k, 3), 0.6, np.float32), emi
+
+    monkeypatch.setattr(materials, "surface_maps", emissive)
+    big = instance(unit_uv_quad("floor", (-2, 0, 2), (4, 0, 0), (0, 0, -4)), node=0)
+    wall = instance(unit_uv_quad("wall", (-0.5, 0, -1), (1, 0, 0), (0, 1, 0)), node=1)
+    panel = instance(unit_uv_quad("lamp_panel", (-0.5, 1.5, -0.5), (1, 0, 0), (0, 0, 1)), node=2)
+    lights = [light(isotropic_profile(300.0), (0.3, 1.2, 0.2), name="a"),
+              light(isotropic_profile(120.0), (-1.0, 0.6, -0.4), name="b", color=(1.0, 0.5, 0.2))]
+    lights[0].group, lights[1].group = "left", "right"
+    sc = scene([big, wall, panel], lights)
+    # the floor 128^2 texels in bands of 8 rows over several tasks, the others one band each
+    settings = BakeSettings(texel_density=32, min_size=16, samples=2, tile_size=4096, bounces=2, indirect_rays=16,
+                            previews=False, viewer=False)
+    local = bake(sc, settings, progress=False)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+                                  silence_logs=50) as cluster, distributed.Client(cluster) as client:
+        dist = bake(sc, settings, progress=False, client=client)
+    d = dist.report["distributed"]
+    assert d["tasks"] > 2 and 0 < d["finished_on_workers"] < len(sc.instances)
+    assert [g["name"] for g in dist.report["light_groups"]] == ["left", "right", "emissive"]
+    assert dist.report["light_groups"] == local.report["light_groups"]
+    for a, b in zip(local.instances, dist.instances):
+        assert np.array_equal(a.irradiance, b.irradiance) and np.array_equal(a.coverage, b.coverage), a.name
+        assert a.layers.keys() == b.layers.keys() >= {"group.left", "group.right", "group.emissive"}
+        for k in a.layers:
+            assert np.array_equal(a.layers[k], b.layers[k]), (a.name, k)
+        assert a.stats == b.stats, a.name
+    assert local.instance("floor").stats["groups"]["emissive"]["lux_avg"] > 0
+    factors = {"left": 0.5, "emissive": 2.0}
+    x, y = relight(local, factors), relight(dist, factors)
+    assert list(x) == list(y) and all(np.array_equal(x[n], y[n]) for n in x)

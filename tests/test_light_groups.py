@@ -261,12 +261,6 @@ def test_emission_is_its_own_group(monkeypatch):
         assert e.irradiance.max() > 0.1 * r.irradiance.max()       # emission is a sizeable part
 
 
-def test_groups_on_a_cluster_are_refused_cleanly(room):
-    with pytest.raises(BakeError, match="not baked on a Dask cluster"):
-        bake(str(room), _settings(light_groups="by-node"), progress=False, client=object())
-
-
-
 def test_group_memory_and_viewer_limits_are_checked_before_baking(room):
     # 10 lightmaps of 256^2: 32 B a texel for the total (20 MiB), 7 groups x 24 B more (105 MiB)
     with pytest.raises(BakeError, match="7 light groups over 655,360 texels need about 125 MiB"):

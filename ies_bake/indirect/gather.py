@@ -145,10 +145,11 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
 
     vis : the bake's EmbreeVisibility, or None (one is built); runner : an OpenCL Runner, or None
     for the numpy twin; eps : ray-origin offset along the geometric normal, metres, or None for
-    :func:`gather_offset`. remote : None, or an object whose ``set_atlas(info, atlas)`` takes each
-    bounce's radiosity atlas and ``gather(pos, geo, keys, bounce, eps)`` returns the (n, 8) records
-    of :meth:`gather` for those points, computed elsewhere by the same code (ies_bake.distributed:
-    one pass over the cluster a bounce). points : None, or extra gather points gathered at every
+    :func:`gather_offset`. remote : None, or an object whose ``set_atlas(info, atlas, groups)`` takes
+    each bounce's radiosity atlas (and, with light groups, one atlas per group; else ``()``) and
+    ``gather(pos, geo, keys, bounce, eps)`` returns the (n, 8) records of :meth:`gather` for those
+    points, or with group atlases the (1 + G, n, 8) records of :func:`gather_groups_into`,
+    computed elsewhere by the same code (ies_bake.distributed: one pass over the cluster a bounce). points : None, or extra gather points gathered at every
     bounce against the same atlas as the texels (calculation grids: analysis.grids.GridGather):
     ``pos``, ``geo``, ``keys`` as :meth:`gather` takes them, and ``add(records)`` called with each
     bounce's (n, 8) records of the total (not of the groups).
@@ -157,7 +158,7 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
     each group's bounces are gathered from its own radiosity over the same rays, taps and usable
     points as the total (light is linear), and its layer becomes its direct + indirect share, with
     ``stats["groups"][name]`` updated. Emitted light of emissive surfaces is then the group
-    ``emissive`` (returned ``emissive_group``: True). Not with ``remote``."""
+    ``emissive`` (returned ``emissive_group``: True)."""
     surface_maps = surface_maps or materials.surface_maps
     lk = check_rays(settings.indirect_rays)
     K = 1 << lk
@@ -187,8 +188,6 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
             if emissive:
                 gnames.append(EMISSIVE)
             ng = len(gnames)
-            if ng and remote is not None:
-                raise ValueError("light groups are not gathered on a cluster")
             # each group's E_k per instance, dilated lux, the groups side by side as (H, W, 3 G)
             # (dilation and the maps treat channels alike, so one pass serves every group): the
             # direct shares first; emission has none
@@ -242,7 +241,7 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
                 group_atlases = [build_atlas([m[..., 3 * g:3 * g + 3] for m in gm])[0] for g in range(ng)]
                 del gm
                 if remote is not None:
-                    remote.set_atlas(info, atlas)
+                    remote.set_atlas(info, atlas, group_atlases)
                 else:
                     backend.set_scene(tri, owner, info)
                     if ng:

@@ -98,18 +98,15 @@ class LightGroups:
 GROUP_BYTES_PER_TEXEL, GROUP_BOUNCE_BYTES_PER_TEXEL = 24, 64
 
 
-def check_groups(scene, groups: LightGroups, settings, client, sizes=()) -> None:
-    """BakeError before anything is baked when ``groups`` cannot be delivered: on a Dask cluster
-    (its tasks carry the total only), more groups than the viewer mixes while it is written (one
-    more is counted for ``emissive`` with bounces), or lightmaps (``sizes``: (W, H) each) whose
-    group layers with the total's would not fit ``settings.max_lightmap_mb``."""
+def check_groups(scene, groups: LightGroups, settings, sizes=()) -> None:
+    """BakeError before anything is baked when ``groups`` cannot be delivered: more groups than
+    the viewer mixes while it is written (one more is counted for ``emissive`` with bounces), or
+    lightmaps (``sizes``: (W, H) each) whose group layers with the total's would not fit
+    ``settings.max_lightmap_mb``."""
     from ..guards import LIGHTMAP_BYTES_PER_TEXEL, MIB
     from ..outputs.viewer import MAX_GROUPS
 
     where = getattr(scene, "path", None)
-    if client is not None:
-        raise BakeError(where, "--light-groups", f"{groups.count} light groups ({groups.mode}): light groups are "
-                        "not baked on a Dask cluster yet; bake locally, or pass --light-groups none")
     n = groups.count + (settings.bounces > 0)
     if settings.viewer and n > MAX_GROUPS:
         raise BakeError(where, "--light-groups", f"{n} light groups{' (with emissive)' if settings.bounces else ''}; "
