@@ -101,8 +101,9 @@ def test_light_groups_with_bounces_on_a_cluster_equal_the_local_bake(demo):
     from ies_bake import relight
 
     root = demo["root"]
-    local = _bake(demo["scene"], root / "groups_local", *GROUPS)
-    dist = _bake(demo["scene"], root / "groups_w2", "--workers", 2, *GROUPS)
+    grid = ["--work-plane", "0.8", "--grid-spacing", "0.5"]      # its points gathered beside the groups'
+    local = _bake(demo["scene"], root / "groups_local", *GROUPS, *grid)
+    dist = _bake(demo["scene"], root / "groups_w2", "--workers", 2, *GROUPS, *grid)
     names = [g["name"] for g in local["light_groups"]]
     assert len(names) == 6
     # every layer (R, G, B, A, direct, indirect, group.<name>) bit for bit, and the files byte for byte
@@ -114,6 +115,10 @@ def test_light_groups_with_bounces_on_a_cluster_equal_the_local_bake(demo):
     d = dist["distributed"]
     assert d["finished_on_workers"] == len(dist["instances"]) and d["bounce_tasks"] > 1
     assert dist["gather_rays"] == local["gather_rays"]
+    assert dist["grids"] == local["grids"] and d["grid_tasks"] > 1
+    for suffix in (".csv", ".exr"):
+        name = f"grids/work_plane{suffix}"
+        assert (root / "groups_local" / name).read_bytes() == (root / "groups_w2" / name).read_bytes()
     factors = {names[0]: 0.0, names[2]: 3.0}
     a, b = relight(root / "groups_local", factors), relight(root / "groups_w2", factors)
     assert list(a) == list(b) and all(np.array_equal(a[n], b[n]) for n in a)

@@ -16,12 +16,18 @@ processes against the plain local bake of the same scene and settings, and the b
   areas for a map split over tasks; a map finished on its worker sends its dilated map and
   coverage instead), ``bytes_per_worker`` (2 workers: scene + arguments in, results out, mean over
   workers);
+- light groups: the same bake on the 2 workers with ``light_groups="by-profile"``:
+  ``groups`` (how many), ``groups_bytes_per_task`` (each task also sends 12 bytes a texel a group
+  of its rows, or of the dilated layers of a map finished there), ``groups_seconds`` and
+  ``groups_total_identical`` (its R, G, B equal the ungrouped local bake's: grouping never changes
+  the total);
 - per cluster: tasks, ``finished_on_workers`` (maps wholly in one task, dilated and with stats
   there) and per worker ``{tasks, seconds, bytes, stages}`` (the workers' stage seconds: setup,
   bvh_build (the wait not hidden by the program build), the tile stages, areas, dilate, stats).
 """
 from __future__ import annotations
 
+from dataclasses import replace
 import pickle
 import time
 
@@ -43,6 +49,7 @@ SUMMARY_ROWS = [
     ("distributed_overhead_1_worker", "  overhead at 1 worker", "x"),
     ("distributed_speedup_2_workers", "  speed-up at 2 workers", "x"),
     ("distributed_bytes_per_task", "  bytes back per task", " B"),
+    ("distributed_groups_bytes_per_task", "  bytes back per task, light groups by profile", " B"),
     ("distributed_scene_bytes", "  scene bytes per worker (once)", " B"),
 ]
 
@@ -68,12 +75,23 @@ def run(mode, ctx) -> dict:
             t0 = time.perf_counter()
             out = bake(scene, settings, client=client)
             res[f"workers_{n}_seconds"] = time.perf_counter() - t0
+            if n == 2:                                  # the bytes light groups add, on the same cluster
+                t0 = time.perf_counter()
+                grouped = bake(scene, replace(settings, light_groups="by-profile"), client=client)
+                res["groups_seconds"] = time.perf_counter() - t0
         d = out.report["distributed"]
         res[f"workers_{n}"] = {"tasks": d["tasks"], "workers": d["workers"], "bytes_per_task": d["bytes_per_task"],
                                "task_arg_bytes": d["task_arg_bytes"], "finished_on_workers": d["finished_on_workers"]}
         res["bit_identical"] &= all(np.array_equal(a.irradiance, b.irradiance) and np.array_equal(a.coverage, b.coverage)
                                     for a, b in zip(local.instances, out.instances))
         ctx.log(f"  {n} worker(s): {res[f'workers_{n}_seconds']:.2f} s vs local {res['local_seconds']:.2f} s")
+    g = grouped.report["distributed"]
+    res["groups"] = len(grouped.report["light_groups"])
+    res["groups_bytes_per_task"] = g["bytes_per_task"]
+    res["groups_total_identical"] = all(np.array_equal(a.irradiance, b.irradiance)
+                                        for a, b in zip(local.instances, grouped.instances))
+    ctx.log(f"  2 workers, {res['groups']} light groups: {res['groups_seconds']:.2f} s, "
+            f"{g['bytes_per_task']:,.0f} B back per task")
     w2 = res["workers_2"]
     res["bytes_per_task"] = w2["bytes_per_task"]
     res["task_arg_bytes"] = w2["task_arg_bytes"]
