@@ -88,8 +88,9 @@ def _full_modules_after(code: str) -> set[str]:
 
 def test_default_bake_skips_the_server_the_bounces_and_the_uv_generator(tmp_path):
     """A CLI bake with the default outputs (previews, viewer page, report.html) and no bounces:
-    the viewer's server (http.server, webbrowser), the bounce gathers, the UV generator and the
-    HMAC machinery behind ``secrets`` are never imported."""
+    the viewer's server (http.server, webbrowser), the bounce gathers, the UV generator, the
+    HMAC machinery behind ``secrets`` and numpy.ma (which np.unique and np.percentile import)
+    are never imported."""
     from ies_bake.demo import build_demo_scene
 
     scene = build_demo_scene(tmp_path / "demo.glb")
@@ -102,5 +103,5 @@ def test_default_bake_skips_the_server_the_bounces_and_the_uv_generator(tmp_path
     assert (out / "index.html").is_file() and (out / "report.html").is_file()
     assert {"ies_bake.outputs.viewer", "ies_bake.outputs.preview", "PIL"} <= mods
     unused = {"http.server", "webbrowser", "secrets", "hmac", "ies_bake.indirect.maps", "ies_bake.indirect.gather",
-              "ies_bake.scene.uvgen", "ies_bake.outputs.serve", "xatlas"}
+              "ies_bake.scene.uvgen", "ies_bake.outputs.serve", "xatlas", "numpy.ma"}
     assert not unused & mods, sorted(unused & mods)

@@ -64,6 +64,27 @@ def srgb8(lin: np.ndarray) -> np.ndarray:
     return out
 
 
+def percentile(values: np.ndarray, q: float):
+    """``np.percentile(values, q)`` (its default 'linear' method) of a non-empty array of finite
+    values, bit for bit, as a numpy scalar of the array's dtype: the same two order statistics
+    and the same interpolation arithmetic. np.percentile calls np.unique, which imports numpy.ma
+    (~16 ms of every bake's process) for this one lookup."""
+    v = np.asarray(values).reshape(-1)
+    n = v.shape[0]
+    if n == 0:
+        raise ValueError("percentile of an empty array")
+    virtual = (n - 1) * np.true_divide(q, 100)         # float64 index into the sorted values
+    if virtual >= n - 1:
+        return np.partition(v, n - 1)[n - 1]
+    i = int(np.floor(virtual))
+    gamma = float(virtual - i)
+    part = np.partition(v, [i, i + 1])
+    a, b = part[i], part[i + 1]
+    diff = b - a
+    # numpy's _lerp: from the nearer end, in the array's dtype (a Python float weight stays weak)
+    return b - diff * (1 - gamma) if gamma >= 0.5 else a + diff * gamma
+
+
 def tonemap(rgb: np.ndarray, coverage: np.ndarray) -> np.ndarray:
     """Tone-map linear RGB lux (H, W, 3) to 8-bit sRGB (H, W, 3) uint8.
 
@@ -77,7 +98,7 @@ def tonemap(rgb: np.ndarray, coverage: np.ndarray) -> np.ndarray:
     rgb = np.maximum(rgb, np.float32(0.0))
     covered = np.asarray(coverage) > 0
     y = rgb @ _LUMA.astype(np.float32)
-    p99 = float(np.percentile(y[covered], 99)) if covered.any() else 0.0
+    p99 = float(percentile(y[covered], 99)) if covered.any() else 0.0
     k = np.float32(_KEY / p99 if p99 > 0 else 1.0)
     scale = k / (np.float32(1.0) + k * y)           # Reinhard on luminance, per-texel factor
     lin = np.clip(rgb * scale[..., None], 0.0, 1.0)
@@ -124,8 +145,8 @@ def lux_scale(lux: np.ndarray, covered: np.ndarray) -> tuple[str, float, float]:
     vals = lux[covered]
     hi = float(vals.max()) if vals.size else 0.0
     pos = vals[vals > 0]
-    if hi > 0 and pos.size and hi / max(np.percentile(pos, 5), 1e-30) > _LOG_RANGE:
-        return "log", max(float(np.percentile(pos, 1)), hi * 1e-4), hi
+    if hi > 0 and pos.size and hi / max(percentile(pos, 5), 1e-30) > _LOG_RANGE:
+        return "log", max(float(percentile(pos, 1)), hi * 1e-4), hi
     return "linear", 0.0, hi if hi > 0 else 1.0
 
 

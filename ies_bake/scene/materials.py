@@ -167,12 +167,19 @@ def material_texcoord_sets(asset: GltfAsset, i: int) -> list[int]:
     return sorted({info.texcoord for info, _ in textures.values() if info.image is not None})
 
 
+def _distinct(values: np.ndarray) -> np.ndarray:
+    """The sorted distinct values of an integer array (np.unique without its import of numpy.ma,
+    ~16 ms of every bake's process)."""
+    v = np.sort(np.asarray(values).reshape(-1))
+    return v[np.r_[True, v[1:] != v[:-1]]] if v.size else v
+
+
 def read_materials(asset: GltfAsset, instances: list, warnings: list[str]) -> list[Material]:
     """The materials the ``instances`` use, in glTF index order, with their images decoded.
 
     Each instance's ``material`` holds glTF material indices on entry (-1: none) and indices into
     the returned list on return (a new array; -1 stays)."""
-    used = sorted({int(m) for inst in instances if inst.material is not None for m in np.unique(inst.material)
+    used = sorted({int(m) for inst in instances if inst.material is not None for m in _distinct(inst.material)
                    if m >= 0})
     images: dict[tuple[int, bool], np.ndarray] = {}
     out = []
