@@ -8,9 +8,8 @@ in order, the first stem ``s`` among ``<name>``, ``<name>_1``, ... whose ``s.exr
 glTF copies from the input (textures, IES) are renamed if they would land on any of these.
 
 Speed: each instance's EXR and previews are one job on a thread pool (OpenEXR's ZIP and Pillow's
-zlib release the GIL), its two previews are drawn on two more threads while its EXR is written,
-and OpenEXR compresses blocks of scanlines on its own threads too; the tone-mapped PNG uses zlib
-level 1 (see :mod:`.preview`). Nothing is written twice.
+zlib release the GIL), and OpenEXR compresses blocks of scanlines on its own threads too; the
+tone-mapped PNG uses zlib level 1 (see :mod:`.preview`). Nothing is written twice.
 
 Streaming: a :class:`LightmapWriter` passed to the bake writes each instance's files the moment
 its lightmap is finished, into a spill folder beside OUT, and drops the arrays, so a bake of many
@@ -76,32 +75,22 @@ def plan_names(instance_names, taken=()) -> list[tuple[str, str, str]]:
 def _write_instance(folder: Path, names: tuple[str, str, str], r, settings, info: dict) -> tuple[float, float]:
     """Write instance result ``r``'s EXR and (with ``settings.previews``) its two PNGs into
     ``folder`` under ``names`` (exr, png, lux png); ``info``: ``lights`` and ``uv_set`` for the EXR
-    header. The two previews are drawn and encoded on two threads while the EXR is written here
-    (numpy, zlib and OpenEXR release the GIL; the files are the same bytes as one after the
-    other). Returns the seconds of the EXR and the seconds the previews took beyond it (their
-    sum is the instance's wall time)."""
+    header. Returns the seconds spent on the EXR and on the previews."""
     exr, png, lux = names
     t = time.perf_counter()
-    pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="ies_bake-preview") if settings.previews else None
-    try:
-        jobs = [pool.submit(lambda: atomic.write_bytes(folder / png, tonemap_png(r.irradiance, r.coverage))),
-                pool.submit(lambda: atomic.write_bytes(folder / lux, lux_png(r.name, r.irradiance, r.coverage)))
-                ] if pool is not None else []
-        write_exr(folder / exr, r.irradiance, r.coverage, half=settings.half, layers=r.layers, attributes={
-            "units": "lux (lm/m^2) per channel; A = texel coverage",
-            "version": __version__,
-            "instance": r.name,
-            "node": int(r.node),
-            "settings": settings.to_dict(),
-            "uv_set": info["uv_set"],
-            "lights": info["lights"],
-        })
-        te = time.perf_counter()
-        for job in jobs:
-            job.result()
-    finally:
-        if pool is not None:
-            pool.shutdown(wait=True)
+    write_exr(folder / exr, r.irradiance, r.coverage, half=settings.half, layers=r.layers, attributes={
+        "units": "lux (lm/m^2) per channel; A = texel coverage",
+        "version": __version__,
+        "instance": r.name,
+        "node": int(r.node),
+        "settings": settings.to_dict(),
+        "uv_set": info["uv_set"],
+        "lights": info["lights"],
+    })
+    te = time.perf_counter()
+    if settings.previews:
+        atomic.write_bytes(folder / png, tonemap_png(r.irradiance, r.coverage))
+        atomic.write_bytes(folder / lux, lux_png(r.name, r.irradiance, r.coverage))
     return te - t, time.perf_counter() - te
 
 
