@@ -161,7 +161,7 @@ class Lightmap:
         c = self.counts
         layers = {}
         with run.stages("stats"):
-            area = texel_areas(self.inst, self.W, self.H, cov, threads=run.settings.threads) if areas is None else areas
+            area = texel_areas(self.inst, self.W, self.H, cov) if areas is None else areas
             stats = area_stats(img, cov, area)
         if self.groups is not None:      # each group's share, dilated like the total
             with run.stages("dilate"):

@@ -7,7 +7,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ies_bake.analysis import stats
 from ies_bake.analysis.stats import texel_areas, triangle_ratios
 from ies_bake.scene import Instance
 
@@ -159,23 +158,3 @@ def test_texel_areas_match_a_polygon_at_a_time_clip():
                     s = sum(p[0] * q[1] - p[1] * q[0] for p, q in zip(poly, poly[1:] + poly[:1]))
                     want[r, c] += 0.5 * abs(s) / (W * H) * ratio[t]
     np.testing.assert_allclose(texel_areas(inst, W, H), want, rtol=1e-12, atol=1e-15)
-
-
-@pytest.mark.parametrize("threads", [2, 3, 8])
-def test_texel_areas_do_not_depend_on_the_thread_count(monkeypatch, threads):
-    # small chunks, so that many are in flight at once and finish out of order
-    monkeypatch.setattr(stats, "AREA_CHUNK_PAIRS", 512)
-    rng = np.random.default_rng(21)
-    inst = _instance(rng, 60)
-    W, H = 96, 80
-    cov = (rng.uniform(size=(H, W)) > 0.1).astype(np.float32)
-    serial = texel_areas(inst, W, H, cov, threads=1)
-    assert serial.sum() > 0
-    got = texel_areas(inst, W, H, cov, threads=threads)
-    assert np.array_equal(got.view(np.int64), serial.view(np.int64))
-    # row bands computed apart, threaded, join into the serial whole map bit for bit
-    bands = [texel_areas(inst, W, H, cov, rows=(r, min(r + 23, H)), threads=threads) for r in range(0, H, 23)]
-    assert np.array_equal(np.concatenate(bands).view(np.int64), serial.view(np.int64))
-    # and a different chunking is a different (still exact to rounding) summation order
-    monkeypatch.setattr(stats, "AREA_CHUNK_PAIRS", 1 << 18)
-    np.testing.assert_allclose(texel_areas(inst, W, H, cov), serial, rtol=1e-12, atol=1e-18)

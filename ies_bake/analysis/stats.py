@@ -18,9 +18,6 @@ bake's inside test) weigh 0; a texel only partly buried keeps its whole area.
 """
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
-
 import numpy as np
 
 #: Rec.709 luminance weights of linear R, G, B: E = LUMA . rgb (lux).
@@ -143,55 +140,14 @@ def _corner_codes(t, xy, orient, c0, r0, rows, cols) -> np.ndarray:
     return code
 
 
-def _chunk_pairs(t, cnt, xy, orient, c0, c1, r0, r1, corners, rows):
-    """The texels of triangles ``t`` (T,) (``cnt`` (T,) texels of their boxes each) and each one's
-    covered part, UV units^2 of the texel's own (texel units^2 / 1): (row, col, tri, part),
-    (k,) each, in the order :func:`texel_areas` sums them; ``rows`` as there."""
-    tri_r, row, entry, col = _grid(t, r0, c0, r1 - r0, c1 - c0)
-    tri, row = tri_r[entry], row[entry]
-    # Most pairs need no clipping: the texel square lies inside the triangle (all four corners
-    # on the inner side of every edge: the whole texel) or outside one edge (nothing).
-    # Only the rest, along the triangles' edges, are clipped. Neighbouring texels share
-    # corners, so the edge functions are evaluated once per corner of each triangle's box.
-    code = _corner_codes(t, xy, orient, c0, r0, r1 - r0 + 1, c1 - c0 + 1)
-    stride = (c1 - c0 + 1)[tri]
-    first = np.repeat(np.cumsum(corners[t]) - corners[t], cnt) + (row - r0[tri]) * stride + (col - c0[tri])
-    if rows is not None:
-        sel = (row >= rows[0]) & (row < rows[1])
-        tri, row, col, first, stride = tri[sel], row[sel], col[sel], first[sel], stride[sel]
-    both = code[first] & code[first + 1] & code[first + stride] & code[first + stride + 1]
-    inside_all = (both & _INSIDE_ALL) == _INSIDE_ALL
-    outside_any = (both & _OUTSIDE_ANY) != 0
-    part = np.where(inside_all, 1.0, 0.0)
-    edge = np.flatnonzero(~inside_all & ~outside_any)
-    if edge.size:
-        v = xy[tri[edge]]                                     # (e, 3, 2)
-        xs, ys = v[:, :, 0].T.copy(), v[:, :, 1].T.copy()
-        count = np.full(edge.size, 3)
-        ce, re = col[edge].astype(np.float64), row[edge].astype(np.float64)
-        for axis, lim, below in ((0, ce + 1.0, True), (0, ce, False), (1, re + 1.0, True), (1, re, False)):
-            xs, ys, count = _clip(xs, ys, count, axis, lim, below)
-        part[edge] = _polygon_areas(xs, ys, count)
-    return row, col, tri, part
-
-
-#: (triangle, texel) pairs per chunk of :func:`texel_areas`: bounds its temporary arrays (~100 B a
-#: pair) and fixes the summation order, so it must not change with the thread count.
-AREA_CHUNK_PAIRS = 1 << 18
-
-
-def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = None, rows=None,
-                threads: int | None = None) -> np.ndarray:
+def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = None, rows=None) -> np.ndarray:
     """(H, W) float64 world area, m^2, of each texel's part of the instance: every triangle's UV
     image clipped exactly to each texel square it touches (float64 polygon clipping), times its
     world / UV area ratio. Texels with ``coverage`` (H, W) 0 (every sample buried, or none) get 0.
 
     rows : (R0, R1) for only texel rows R0..R1-1, as (R1 - R0, W), bit-identical to those rows
            of the whole map (the same pairs summed in the same order and chunks), so that row
-           bands computed apart (ies_bake.distributed) join into the whole map's areas.
-    threads : chunks clipped at once (default: every core). numpy releases the GIL inside its
-              array operations, so chunks run in parallel; each chunk's areas are still summed
-              into the map in chunk order, so the result does not depend on ``threads``."""
+           bands computed apart (ies_bake.distributed) join into the whole map's areas."""
     n = width * height
     R0, R1 = (0, height) if rows is None else (int(rows[0]), int(rows[1]))
     area = np.zeros((R1 - R0) * width)
@@ -209,41 +165,47 @@ def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = Non
     corners = (c1 - c0 + 1) * (r1 - r0 + 1)
     orient = np.sign((xy[:, 1, 0] - xy[:, 0, 0]) * (xy[:, 2, 1] - xy[:, 0, 1])
                      - (xy[:, 1, 1] - xy[:, 0, 1]) * (xy[:, 2, 0] - xy[:, 0, 0]))
-    chunks, a = [], 0
+    a = 0
     while a < tris.shape[0]:
-        # triangles whose (triangle, texel) pairs fit a chunk of about AREA_CHUNK_PAIRS
+        # triangles whose (triangle, texel) pairs fit a chunk of about 2^18
         base = ends[a - 1] if a else 0
-        b = max(a + 1, int(np.searchsorted(ends, base + AREA_CHUNK_PAIRS, side="right")))
-        t, cnt = tris[a:b], per[a:b]
+        b = max(a + 1, int(np.searchsorted(ends, base + (1 << 18), side="right")))
+        t = tris[a:b]
+        cnt = per[a:b]
         if rows is not None:      # only triangles whose boxes meet rows R0..R1-1; their pairs keep their order
             keep = (r1[t] > R0) & (r0[t] < R1)
             t, cnt = t[keep], cnt[keep]
-        if t.size:
-            chunks.append((t, cnt))
-        a = b
-    bounds = None if rows is None else (R0, R1)
-
-    def one(chunk):
-        return _chunk_pairs(*chunk, xy, orient, c0, c1, r0, r1, corners, bounds)
-
-    def add(pairs):
-        row, col, tri, part = pairs
+            if not t.size:
+                a = b
+                continue
+        tri_r, row, entry, col = _grid(t, r0, c0, r1 - r0, c1 - c0)
+        tri, row = tri_r[entry], row[entry]
+        # Most pairs need no clipping: the texel square lies inside the triangle (all four corners
+        # on the inner side of every edge: the whole texel) or outside one edge (nothing).
+        # Only the rest, along the triangles' edges, are clipped. Neighbouring texels share
+        # corners, so the edge functions are evaluated once per corner of each triangle's box.
+        code = _corner_codes(t, xy, orient, c0, r0, r1 - r0 + 1, c1 - c0 + 1)
+        stride = (c1 - c0 + 1)[tri]
+        first = np.repeat(np.cumsum(corners[t]) - corners[t], cnt) + (row - r0[tri]) * stride + (col - c0[tri])
+        if rows is not None:
+            sel = (row >= R0) & (row < R1)
+            tri, row, col, first, stride = tri[sel], row[sel], col[sel], first[sel], stride[sel]
+        both = code[first] & code[first + 1] & code[first + stride] & code[first + stride + 1]
+        inside_all = (both & _INSIDE_ALL) == _INSIDE_ALL
+        outside_any = (both & _OUTSIDE_ANY) != 0
+        part = np.where(inside_all, 1.0, 0.0)
+        edge = np.flatnonzero(~inside_all & ~outside_any)
+        if edge.size:
+            v = xy[tri[edge]]                                     # (e, 3, 2)
+            xs, ys = v[:, :, 0].T.copy(), v[:, :, 1].T.copy()
+            count = np.full(edge.size, 3)
+            ce, re = col[edge].astype(np.float64), row[edge].astype(np.float64)
+            for axis, lim, below in ((0, ce + 1.0, True), (0, ce, False), (1, re + 1.0, True), (1, re, False)):
+                xs, ys, count = _clip(xs, ys, count, axis, lim, below)
+            part[edge] = _polygon_areas(xs, ys, count)
         # UV units^2 x m^2 per UV unit^2
-        area[:] += np.bincount((row - R0) * width + col, part / n * ratio[tri], area.shape[0])
-
-    threads = min(os.cpu_count() or 1, len(chunks)) if threads is None else min(int(threads), len(chunks))
-    if threads <= 1:
-        for chunk in chunks:
-            add(one(chunk))
-    else:
-        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="ies_bake-areas") as pool:
-            # at most 2 chunks a thread in flight (each holds ~100 B a pair until it is summed)
-            pending = [pool.submit(one, c) for c in chunks[:2 * threads]]
-            for k in range(len(chunks)):
-                add(pending[k].result())
-                pending[k] = None
-                if k + 2 * threads < len(chunks):
-                    pending.append(pool.submit(one, chunks[k + 2 * threads]))
+        area += np.bincount((row - R0) * width + col, part / n * ratio[tri], area.shape[0])
+        a = b
     if coverage is not None:
         area[np.asarray(coverage).reshape(-1)[R0 * width:R1 * width] <= 0] = 0.0
     return area.reshape(R1 - R0, width)
