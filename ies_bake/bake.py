@@ -8,10 +8,10 @@
             (buried samples excluded, as Bakery/Lightmass do; visibility.inside is the rule;
             samples culling.py proves outside cast no rays)
           --contribution kernel--> (L, k) unshadowed lux per unit multiplier, 0 if invalid
-          --count_pairs kernel--> zero pairs culled (back-facing, zero candela, invalid sample;
-            dark lights never packed) and pairs exact culling proved unoccluded (culling.py:
-            per block of texels and light), the rest placed by a host prefix sum
-          --compact_pairs + shadow_rays kernels, Embree occlusion--> occluded pairs zeroed by
+          --pair_flags + count_flags kernels--> zero pairs culled (back-facing, zero candela,
+            invalid sample; dark lights never packed) and pairs exact culling proved unoccluded
+            (culling.py: per block of texels and light), the rest placed by a host prefix sum
+          --compact_flags + shadow_rays kernels, Embree occlusion--> occluded pairs zeroed by
             the tracing threads in the mapped contribution, in batches of rays
           --accumulate kernel--> per-texel mean RGB lux, coverage from sample weights
           --dilate--> gutter texels within the padding
@@ -276,12 +276,13 @@ def _bake_tile(run: TileRun, tex, a: int, b: int, starts: np.ndarray, lm: Lightm
     totals["rays_saved_by_exact_culling"] += saved
     if settings.shadows and n_rays:
         b0, done = 0, 0
+        with stages("shadow_rays"):
+            flat = backend.map_contribution()     # held across the batches: no ray kernel reads it
         while b0 < ends.shape[0]:
             # whole blocks, at most RAY_BATCH rays (a block holds far fewer)
             b1 = max(b0 + 1, int(np.searchsorted(ends, done + RAY_BATCH, side="right")))
             with stages("shadow_rays"):
                 codes, org, dirs, tfar = backend.block_rays(b0, b1, run.shadow_bias, out=run.ray_bufs)
-                flat = backend.map_contribution()
 
             def zero(s, occluded, codes=codes, flat=flat):
                 # on the tracing thread, right after its chunk: occluded pairs contribute nothing

@@ -11,7 +11,7 @@
  *
  * Layouts: per-(light, sample) arrays are light-major, index = light * n_samples + sample, so that
  * work-items (samples) of one light touch consecutive addresses and the compaction of non-zero
- * pairs (count_pairs, compact_pairs) yields rays grouped by light (coherent for Embree).
+ * pairs (pair_flags, count_flags, compact_flags) yields rays grouped by light (coherent for Embree).
  *
  * Build options (-D): LOCAL_SIZE, the fixed work-group size every launch uses; POSITION_ERROR and
  * TRACER_ERROR, the relative error bounds of visibility.py (their reasons are given there).
@@ -235,70 +235,80 @@ kernel void shadow_rays(const int n_pairs, const int n_samples, const float bias
     shadow_ray(l, s, q, n_pairs, n_samples, bias, pos, geo, mag, light_pos, org, dir, tfar);
 }
 
-/* Culling on the device: the number of positive (light, sample) pairs in each block of ``block``
- * consecutive light-major pairs that still need a shadow ray, and of those that do not because
- * exact culling proved the pair's (light, sample block) unoccluded: clear[l * n_blocks +
- * block_of[s]] != 0 (see ies_bake/culling.py; all zeros when it is off). The host's exclusive
- * scan of the counts places each block's rays, so culling and ray building never go through a
- * host-side index list. */
-kernel void count_pairs(const int n_pairs, const int block, const int n_samples, const int n_blocks,
-                        global const float *contrib,    /* (L * k) */
-                        global const int *block_of,     /* (k) exact-culling block of each sample */
-                        global const uchar *clear,      /* (L, n_blocks) proven unoccluded */
-                        global int *counts,             /* (ceil(L * k / block)) rays */
-                        global int *saved)              /* (ceil(L * k / block)) rays not needed */
+/* Culling on the device, in three passes over the light-major pairs of the last contribution:
+ * pair_flags marks each pair, count_flags counts the marks per block, the host's exclusive scan
+ * of the counts places each block's rays, and compact_flags writes the codes of the marked pairs
+ * in pair order, from which shadow_rays builds the rays. A block is ``block`` consecutive samples
+ * of one light (a light's last block holds the rest), so the pair order, and with it the ray
+ * order, is the light-major order of the pairs. The marks: 0 no ray (zero contribution: back-
+ * facing, zero candela, invalid sample), 1 a shadow ray, 2 positive but proven unoccluded by
+ * exact culling: clear[l * n_cull_blocks + block_of[s]] != 0 (see ies_bake/culling.py; all zeros
+ * when it is off). The marks are one byte a pair, read contiguously by the two later passes:
+ * counting and compacting straight from the float contributions, with their per-pair lookups of
+ * ``clear``, cost 5x more (measured on PoCL). */
+kernel void pair_flags(const int n_samples, const int n_cull_blocks,
+                       global const float *contrib,     /* (L, k) */
+                       global const int *block_of,      /* (k) exact-culling block of each sample */
+                       global const uchar *clear,       /* (L, n_cull_blocks) proven unoccluded */
+                       global uchar *flags)             /* (L, k) 0, 1 or 2 as above */
+{
+    /* 2-D range (sample, light), one pair per work-item: the loop over samples vectorises */
+    int i = get_global_id(0);
+    int l = get_global_id(1);
+    if (i >= n_samples)
+        return;
+    int p = l * n_samples + i;
+    uchar proven = clear[l * n_cull_blocks + block_of[i]] != 0 ? 2 : 1;
+    flags[p] = contrib[p] > 0.0f ? proven : 0;
+}
+
+/* Per block b (light b / n_groups, samples (b % n_groups) * block ...): the pairs marked 1
+ * (rays) and 2 (rays exact culling saved). */
+kernel void count_flags(const int n_blocks, const int n_groups, const int block, const int n_samples,
+                        global const uchar *flags,      /* (L, k) */
+                        global int *counts,             /* (n_blocks) rays */
+                        global int *saved)              /* (n_blocks) rays not needed */
 {
     int b = get_global_id(0);
-    int p0 = b * block;
-    if (p0 >= n_pairs)
+    if (b >= n_blocks)
         return;
-    int p1 = min(p0 + block, n_pairs);
-    int l = p0 / n_samples;
-    int s = p0 - l * n_samples;
+    int l = b / n_groups;
+    int s0 = (b - l * n_groups) * block;
+    int s1 = min(s0 + block, n_samples);
+    global const uchar *f = flags + l * n_samples;
     int c = 0, kept = 0;
-    for (int p = p0; p < p1; ++p) {
-        int positive = contrib[p] > 0.0f ? 1 : 0;
-        int proven = clear[l * n_blocks + block_of[s]] != 0 ? 1 : 0;
-        c += positive & (1 - proven);
-        kept += positive & proven;
-        if (++s == n_samples) {
-            s = 0;
-            ++l;
-        }
+    for (int s = s0; s < s1; ++s) {
+        int v = f[s];
+        c += v & 1;
+        kept += v >> 1;
     }
     counts[b] = c;
     saved[b] = kept;
 }
 
-/* The pairs of blocks b0 .. b0 + n_blocks - 1 that need a ray (positive and not proven
- * unoccluded, as counted by count_pairs), in pair order: block b's pair indices go to
- * code[base[b] - first ...]. One work-item per block; the rays are then built from ``code`` by
- * shadow_rays, whose one-ray-per-work-item loop vectorises (building rays here, behind the
- * data-dependent branch, measured 2.5x slower). */
-kernel void compact_pairs(const int b0, const int n_blocks, const int block, const int n_pairs,
-                          const int first, const int n_samples, const int n_cull_blocks,
-                          global const float *contrib,  /* (L * k) */
-                          global const int *block_of,   /* (k) */
-                          global const uchar *clear,    /* (L, n_cull_blocks) */
-                          global const int *base,       /* (ceil(L * k / block)) exclusive scan */
+/* The codes light * k + sample of the pairs marked 1 in blocks b0 .. b0 + n_blocks - 1, in pair
+ * order: block b's go to code[base[b] - first ...]. One work-item per block; the rays are then
+ * built from ``code`` by shadow_rays, whose one-ray-per-work-item loop vectorises (building
+ * rays here, behind the data-dependent branch, measured 2.5x slower; building one for every
+ * pair and scattering the marked ones, 3x). */
+kernel void compact_flags(const int b0, const int n_blocks, const int n_groups, const int block,
+                          const int n_samples, const int first,
+                          global const uchar *flags,    /* (L, k) */
+                          global const int *base,       /* (blocks of the tile) exclusive scan */
                           global int *code)             /* (rays of the blocks) */
 {
     int w = get_global_id(0);
     if (w >= n_blocks)
         return;
     int b = b0 + w;
-    int p0 = b * block;
-    int p1 = min(p0 + block, n_pairs);
+    int l = b / n_groups;
+    int s0 = (b - l * n_groups) * block;
+    int s1 = min(s0 + block, n_samples);
+    int p0 = l * n_samples;
     int q = base[b] - first;
-    int l = p0 / n_samples;
-    int s = p0 - l * n_samples;
-    for (int p = p0; p < p1; ++p) {
-        if (contrib[p] > 0.0f && clear[l * n_cull_blocks + block_of[s]] == 0)
-            code[q++] = p;
-        if (++s == n_samples) {
-            s = 0;
-            ++l;
-        }
+    for (int s = s0; s < s1; ++s) {
+        if (flags[p0 + s] == 1)
+            code[q++] = p0 + s;
     }
 }
 

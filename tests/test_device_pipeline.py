@@ -95,17 +95,16 @@ def test_numpy_twin_inside_is_the_visibility_rule():
 
 
 def _host_blocks(contrib):
-    flat = contrib.reshape(-1)
-    nb = -(-flat.size // PAIR_BLOCK)
-    pad = np.zeros(nb * PAIR_BLOCK, bool)
-    pad[:flat.size] = flat > 0
-    return np.cumsum(pad.reshape(nb, PAIR_BLOCK).sum(axis=1))
+    """Positive pairs per culling block (PAIR_BLOCK samples of one light, a light's last block the
+    rest), running total, block by block in light-major order."""
+    counts = [int((row[s:s + PAIR_BLOCK] > 0).sum()) for row in contrib for s in range(0, row.size, PAIR_BLOCK)]
+    return np.cumsum(counts)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_device_culling_and_ray_batches_match_a_host_compaction(device, seed):
     rng = np.random.default_rng(seed)
-    L, k = 5, 3001                                # k odd: blocks straddle light rows
+    L, k = 5, 3001                                # k not a multiple of PAIR_BLOCK: short last blocks
     pack, pos, nrm, geo = _scene(rng, L, k)
     valid = rng.random(k) > 0.3
     cl_b, np_b = OpenCLBackend(pack, device), NumpyBackend(pack)

@@ -219,12 +219,11 @@ def test_demo_bakes_bit_identical(tmp_path):
 
 # -- the kernels against their twin ---------------------------------------------------------------
 def _expected_ends(contrib, proven):
-    """Rays per PAIR_BLOCK block of light-major pairs, running total, written from the definition."""
-    need = (np.asarray(contrib).reshape(-1) > 0) & ~proven.reshape(-1)
-    nb = -(-need.size // PAIR_BLOCK)
-    padded = np.zeros(nb * PAIR_BLOCK, bool)
-    padded[:need.size] = need
-    return np.cumsum(padded.reshape(nb, PAIR_BLOCK).sum(axis=1)), need
+    """Rays per culling block (PAIR_BLOCK samples of one light, a light's last block the rest),
+    running total in light-major order, written from the definition."""
+    need = (np.asarray(contrib) > 0) & ~proven
+    counts = [int(row[s:s + PAIR_BLOCK].sum()) for row in need for s in range(0, row.size, PAIR_BLOCK)]
+    return np.cumsum(counts), need.reshape(-1)
 
 
 def test_count_and_compact_with_proven_blocks_match_the_definition():

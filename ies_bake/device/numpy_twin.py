@@ -4,8 +4,9 @@ Used by the tests to hold the kernels to stated tolerances and by ``--device num
 written independently of the kernel source, from the same definitions:
 
     contribution[l, s] = I_l(light_from_world_l (p_s - x_l)/r) * max(0, n_s . d) / r^2  (0 if not valid)
-    cull / block_rays: the positive pairs in light-major order, counted per PAIR_BLOCK block, less
-                those exact culling proved unoccluded (clear[l, block_of[s]])
+    cull / block_rays: the positive pairs in light-major order, less those exact culling proved
+                unoccluded (clear[l, block_of[s]]), counted per block of PAIR_BLOCK samples of one
+                light (limits.cull_groups)
     shadow ray: o = visibility.offset_ray_origin(p, position_error(p, mag), n_g, x - p, bias),
                 direction (x - o)/|x - o|, tfar = |x - o| - (bias or visibility.end_offset(x))
     accumulate[t] = sum over valid s in t of sum_l contrib[l, s] * rgb_l, divided by the valid count;
@@ -17,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..visibility import end_offset, offset_ray_origin, position_error
-from .limits import PAIR_BLOCK
+from .limits import PAIR_BLOCK, cull_groups
 from .pack import out_view
 
 
@@ -82,15 +83,21 @@ class NumpyBackend:
         self._exact = exact
         need, proven = self._needs_ray()
         self.rays_saved = int(proven.sum())
-        nb = -(-need.shape[0] // PAIR_BLOCK)
-        pos = np.zeros(nb * PAIR_BLOCK, np.int64)
-        pos[:need.shape[0]] = need
-        self._ends = np.cumsum(pos.reshape(nb, PAIR_BLOCK).sum(axis=1))
+        L, k = self.pack.count, self._k
+        groups = cull_groups(k)
+        per = np.zeros((L, groups * PAIR_BLOCK), np.int64)      # each light's samples, padded
+        per[:, :k] = need.reshape(L, k)
+        self._ends = np.cumsum(per.reshape(L * groups, PAIR_BLOCK).sum(axis=1))
         return self._ends
 
     def block_rays(self, b0, b1, bias=0.0, out=None):
         need, _ = self._needs_ray()
-        p0, p1 = b0 * PAIR_BLOCK, min(b1 * PAIR_BLOCK, need.shape[0])
+        groups, k = cull_groups(self._k), self._k
+        # block b: light b // groups, samples (b % groups) * PAIR_BLOCK ... (limits.cull_groups);
+        # blocks in order are the light-major pairs in order, so [b0, b1) is one run of pairs
+        p0 = (b0 // groups) * k + (b0 % groups) * PAIR_BLOCK
+        last = b1 - 1
+        p1 = (last // groups) * k + min((last % groups + 1) * PAIR_BLOCK, k) if b1 > b0 else p0
         codes = (np.flatnonzero(need[p0:p1]) + p0).astype(np.int32)
         org, dirs, tfar = self.shadow_rays(codes, bias)
         if out is None:

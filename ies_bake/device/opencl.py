@@ -4,8 +4,9 @@ The kernels (``kernels/irradiance.cl``), in the order of the per-tile pipeline i
 
     inside_rays, inside_votes   the buried-sample test's rays and back-face votes (Embree traces)
     contribution   (L, k) unshadowed lux per unit multiplier: I(w) max(0, n.d) / r^2
-    count_pairs, compact_pairs  culling: the pairs that need a ray per block (positive, not proven
-                   unoccluded by ies_bake.culling), then their codes in order
+    pair_flags, count_flags, compact_flags  culling: each pair marked once (positive, and whether
+                   ies_bake.culling proved it unoccluded), the rays needed per block, then the
+                   codes of the pairs that need one, in order
     shadow_rays    origins / directions / tfar for the (light, sample) pairs that survived culling
     accumulate     per-texel mean over valid samples of sum_l contrib * multiplier * colour
     accumulate_groups  the same per light group (ies_bake.scene.groups), lights of the group only
@@ -17,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..visibility import hemisphere_directions, majority_inside
-from .limits import PAIR_BLOCK, RAY_BATCH
+from .limits import PAIR_BLOCK, RAY_BATCH, cull_groups
 from .pack import LightsPack, f4, out_view
 from .runner import Runner
 
@@ -45,7 +46,7 @@ class OpenCLBackend:
         self._cbuf = None                # device buffer of the last contribution
         self._ends = np.zeros(0, np.int64)
         self._base = None
-        self._exact = None               # (block_of, clear) buffers and block count of the last cull
+        self._flags = None               # (L * k) uchar marks of the last cull (pair_flags)
         self.rays_saved = 0              # positive pairs of the last cull proven unoccluded
         # inside test: the hemisphere direction set (n_rays, buffer) and the face normals of the
         # visibility object last used (vis, buffer), uploaded once
@@ -135,18 +136,21 @@ class OpenCLBackend:
         return arr
 
     def cull(self, exact=None) -> np.ndarray:
-        """Pairs of the last contribution that need a shadow ray, per block of :data:`PAIR_BLOCK`
-        consecutive light-major pairs, counted on the device: returns their running total (nb,)
-        int64, i.e. ends[b] = shadow rays of blocks 0..b; the rays of blocks [b0, b1) are then
-        built by :meth:`block_rays` in pair order. Culled pairs (zero contribution: back-facing,
-        zero candela, invalid sample) never get a ray, nor do the positive pairs that exact
-        culling proved unoccluded: ``exact`` = (block_of (k,) int32, clear (L, nb) bool) from
-        ies_bake.culling, or None; their count is left in :attr:`rays_saved`."""
+        """Pairs of the last contribution that need a shadow ray, per culling block (the pairs of
+        :data:`PAIR_BLOCK` consecutive samples with one light, :func:`cull_groups`), counted on the
+        device: returns their running total (nb,) int64, i.e. ends[b] = shadow rays of blocks
+        0..b; the rays of blocks [b0, b1) are then built by :meth:`block_rays` in pair order.
+        Culled pairs (zero contribution: back-facing, zero candela, invalid sample) never get a
+        ray, nor do the positive pairs that exact culling proved unoccluded: ``exact`` =
+        (block_of (k,) int32, clear (L, nb) bool) from ies_bake.culling, or None; their count is
+        left in :attr:`rays_saved`. Each pair is marked once (pair_flags); counting and
+        compacting read the one-byte marks, not the contribution, so the contribution may stay
+        mapped for the host from here on (:meth:`map_contribution`)."""
         r = self.runner
         k, L = self._k, self.pack.count
-        n = k * L
-        nb = -(-n // PAIR_BLOCK)
-        self._release_contrib()                  # the device reads the pairs from here on
+        groups = cull_groups(k)
+        nb = L * groups
+        self._release_contrib()                  # pair_flags reads it
         self.rays_saved = 0
         if nb == 0 or self._cbuf is None:
             self._ends = np.zeros(0, np.int64)
@@ -155,13 +159,15 @@ class OpenCLBackend:
             block_of, clear = np.zeros(k, np.int32), np.zeros((L, 1), np.uint8)
         else:
             block_of, clear = np.asarray(exact[0], np.int32), np.asarray(exact[1]).view(np.uint8)
-        self._exact = (r.upload("cull_block_of", block_of), r.upload("cull_clear", clear), int(clear.shape[1]))
+        self._flags = r.scratch("cull_flags", L * k)
+        r.launch("pair_flags", k, np.int32(k), np.int32(clear.shape[1]), self._cbuf,
+                 r.upload("cull_block_of", block_of), r.upload("cull_clear", clear), self._flags, rows=L)
         counts = np.empty(nb, np.int32)
         saved = np.empty(nb, np.int32)
         cbuf = r.scratch("counts", counts.nbytes)
         sbuf = r.scratch("saved", saved.nbytes)
-        r.launch("count_pairs", nb, np.int32(n), np.int32(PAIR_BLOCK), np.int32(k), np.int32(self._exact[2]),
-                 self._cbuf, self._exact[0], self._exact[1], cbuf, sbuf)
+        r.launch("count_flags", nb, np.int32(nb), np.int32(groups), np.int32(PAIR_BLOCK), np.int32(k),
+                 self._flags, cbuf, sbuf)
         r.read(cbuf, counts)
         if exact is not None:
             r.read(sbuf, saved)
@@ -176,13 +182,14 @@ class OpenCLBackend:
         Returns (codes (n,) int32 pair indices light * k + sample, origins (n, 3), unit directions
         (n, 3), tfar (n,)) as :meth:`shadow_rays` builds them (``bias`` as there). ``out``: optional (origins,
         directions, tfar, codes) arrays with room for n rays, filled and returned as views
-        (default: the runner's own ray arrays). The views are valid until the next kernel call."""
+        (default: the runner's own ray arrays). The views are valid until the next kernel call.
+        Neither kernel reads the contribution, so a mapping of it (:meth:`map_contribution`)
+        stays valid across the batches of a tile."""
         r, k = self.runner, self._k
         ends = self._ends
         first = int(ends[b0 - 1]) if b0 > 0 else 0
         n = int(ends[b1 - 1]) - first if b1 > b0 else 0
         self._release_maps()
-        self._release_contrib()                  # compact_pairs reads it
         if n == 0:
             z = np.zeros((0, 3), np.float32)
             return np.zeros(0, np.int32), z, z.copy(), np.zeros(0, np.float32)
@@ -190,10 +197,8 @@ class OpenCLBackend:
             out = (r.host_array("ray_org", 3 * n, np.float32), r.host_array("ray_dir", 3 * n, np.float32),
                    r.host_array("ray_tfar", n, np.float32), r.host_array("ray_code", n, np.int32))
         bufs = [self._host_buffer(a) for a in out]
-        block_of, clear, n_cull = self._exact
-        r.launch("compact_pairs", b1 - b0, np.int32(b0), np.int32(b1 - b0), np.int32(PAIR_BLOCK),
-                 np.int32(k * self.pack.count), np.int32(first), np.int32(k), np.int32(n_cull), self._cbuf,
-                 block_of, clear, self._base, bufs[3])
+        r.launch("compact_flags", b1 - b0, np.int32(b0), np.int32(b1 - b0), np.int32(cull_groups(k)),
+                 np.int32(PAIR_BLOCK), np.int32(k), np.int32(first), self._flags, self._base, bufs[3])
         r.launch("shadow_rays", n, np.int32(n), np.int32(k), np.float32(bias or 0.0), bufs[3], self._pos,
                  self._geo, self._mag, self._light_pos, *bufs[:3])
         org, dirs, tfar, codes = self._map_rays(bufs, n, 2, dtypes=(np.float32,) * 3 + (np.int32,))
