@@ -249,17 +249,18 @@ kernel void shadow_rays(const int n_pairs, const int n_samples, const float bias
 kernel void pair_flags(const int n_samples, const int n_cull_blocks,
                        global const float *contrib,     /* (L, k) */
                        global const int *block_of,      /* (k) exact-culling block of each sample */
-                       global const uchar *clear,       /* (L, n_cull_blocks) proven unoccluded */
+                       global const int *clear,         /* (L, n_cull_blocks) proven unoccluded */
                        global uchar *flags)             /* (L, k) 0, 1 or 2 as above */
 {
-    /* 2-D range (sample, light), one pair per work-item: the loop over samples vectorises */
+    /* 2-D range (sample, light), one pair per work-item. ``clear`` is int, not uchar: PoCL keeps
+     * a gather of bytes scalar, which made this kernel 2.4x slower. */
     int i = get_global_id(0);
     int l = get_global_id(1);
     if (i >= n_samples)
         return;
     int p = l * n_samples + i;
-    uchar proven = clear[l * n_cull_blocks + block_of[i]] != 0 ? 2 : 1;
-    flags[p] = contrib[p] > 0.0f ? proven : 0;
+    int mark = clear[l * n_cull_blocks + block_of[i]] != 0 ? 2 : 1;
+    flags[p] = (uchar)(contrib[p] > 0.0f ? mark : 0);
 }
 
 /* Per block b (light b / n_groups, samples (b % n_groups) * block ...): the pairs marked 1

@@ -156,9 +156,9 @@ class OpenCLBackend:
             self._ends = np.zeros(0, np.int64)
             return self._ends
         if exact is None:          # one code path: every sample in block 0, nothing proven
-            block_of, clear = np.zeros(k, np.int32), np.zeros((L, 1), np.uint8)
+            block_of, clear = np.zeros(k, np.int32), np.zeros((L, 1), np.int32)
         else:
-            block_of, clear = np.asarray(exact[0], np.int32), np.asarray(exact[1]).view(np.uint8)
+            block_of, clear = np.asarray(exact[0], np.int32), np.asarray(exact[1]).astype(np.int32)
         self._flags = r.scratch("cull_flags", L * k)
         r.launch("pair_flags", k, np.int32(k), np.int32(clear.shape[1]), self._cbuf,
                  r.upload("cull_block_of", block_of), r.upload("cull_clear", clear), self._flags, rows=L)
