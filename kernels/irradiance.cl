@@ -111,10 +111,12 @@ float grid_lookup(global const float *grid, int R, float wx, float wy, float wz)
     float hr = 0.5f * (float)R;
     float fx = IB_FMIN(IB_FMAX((u + 1.0f) * hr, 0.0f), (float)R);
     float fy = IB_FMIN(IB_FMAX((v + 1.0f) * hr, 0.0f), (float)R);
-    int i0 = (int)fx;
-    int j0 = (int)fy;
-    i0 = i0 > R - 1 ? R - 1 : i0;
-    j0 = j0 > R - 1 ? R - 1 : j0;
+    /* the cell's corner, at most R - 1: clamped as a float before the conversion, which is the
+     * same index as clamping the int after it, but an int select here kept PoCL's vectoriser
+     * off the whole contribution kernel ("instruction return type cannot be vectorized";
+     * 3.7x the CPU time) */
+    int i0 = (int)IB_FMIN(fx, (float)(R - 1));
+    int j0 = (int)IB_FMIN(fy, (float)(R - 1));
     float tx = fx - (float)i0;
     float ty = fy - (float)j0;
     int o = j0 * (R + 1) + i0;
