@@ -247,7 +247,7 @@ kernel void shadow_rays(const int n_pairs, const int n_samples, const float bias
  * exact culling: clear[l * n_cull_blocks + block_of[s]] != 0 (see ies_bake/culling.py; all zeros
  * when it is off). The marks are one byte a pair, read contiguously by the two later passes:
  * counting and compacting straight from the float contributions, with their per-pair lookups of
- * ``clear``, cost 5x more (measured on PoCL). */
+ * ``clear``, took 38 ms a 7.4M-pair tile against 6 ms for these two and ~5 for the marking (PoCL). */
 kernel void pair_flags(const int n_samples, const int n_cull_blocks,
                        global const float *contrib,     /* (L, k) */
                        global const int *block_of,      /* (k) exact-culling block of each sample */

@@ -101,6 +101,12 @@ def test_shadow_rates_are_quotients_of_the_recorded_rays(run):
     assert close(sh["shadow_vs_embree_ratio"], sh["bake_shadow_rays_per_second"] / raw["rays_per_second"])
     assert close(sh["bake_trace_only_rays_per_second"], sh["rays"] / e2e["stages"]["trace"])
     assert res["summary"]["shadow_vs_embree_ratio"] == sh["shadow_vs_embree_ratio"]
+    # the same ratios in CPU seconds, from the bake's own per-stage CPU times
+    assert sh["bake_shadow_cpu_seconds"] > 0 and sh["raw_embree_cpu_seconds"] > 0
+    assert close(sh["shadow_vs_embree_cpu_ratio"], sh["raw_embree_cpu_seconds"] / sh["bake_shadow_cpu_seconds"])
+    assert close(e2e["end_to_end_vs_embree_cpu_ratio"],
+                 (e2e["pairs"] / e2e["seconds_total_cpu"]) / (sh["rays"] / sh["raw_embree_cpu_seconds"]))
+    assert res["summary"]["shadow_vs_embree_cpu_ratio"] == sh["shadow_vs_embree_cpu_ratio"]
 
 
 def test_inside_rays_recorded_and_retraced(run):

@@ -39,11 +39,13 @@ SUMMARY_ROWS = [
     ("shadow_vs_embree_ratio", "shadow stage / raw Embree", "x"),
     ("shadow_vs_embree_ratio_min", "  lowest of the repeats", "x"),
     ("shadow_vs_embree_ratio_max", "  highest of the repeats", "x"),
+    ("shadow_vs_embree_cpu_ratio", "  in CPU seconds (every thread)", "x"),
     ("pairs_per_second", "end-to-end texel-light pairs/s", "/s"),
     ("samples_per_second", "end-to-end samples/s", "/s"),
     ("end_to_end_vs_embree_ratio", "end-to-end pairs/s / raw Embree rays/s", "x"),
     ("end_to_end_vs_embree_ratio_min", "  lowest of the repeats", "x"),
     ("end_to_end_vs_embree_ratio_max", "  highest of the repeats", "x"),
+    ("end_to_end_vs_embree_cpu_ratio", "  in CPU seconds (every thread)", "x"),
     ("rays_saved_by_exact_culling", "rays saved by exact culling", ""),
     ("exact_culling_speedup", "bake time, exact culling off / on", "x"),
     ("inside_vs_embree_ratio", "inside stage / raw Embree closest-hit", "x"),
@@ -187,6 +189,10 @@ def bench_shadow(mode: Mode, threads: int) -> tuple[dict, dict, dict]:
     shadow_s = median(shadow_secs)
     # each repeat's ratio against the raw trace run right after it: their spread is the noise
     shadow_ratios = [w / s for s, (w, _) in zip(shadow_secs, occ)]
+    # the same in CPU seconds (every thread of the process: Embree's, PoCL's, the helper's), which
+    # other processes on the machine move far less than wall time
+    shadow_cpu = median(sum(r["cpu_seconds"].get(k, 0.0) for k in SHADOW_STAGES) for r in reports)
+    raw_cpu = median(c for _, c in occ)
     scene_info = {"triangles": scenes.triangle_count(scene), "lights": len(scene.lights),
                   "resolution": mode.shadow_resolution, "samples_per_texel": mode.shadow_samples ** 2,
                   "scene_build_seconds": build_s, "threads": threads}
@@ -210,6 +216,9 @@ def bench_shadow(mode: Mode, threads: int) -> tuple[dict, dict, dict]:
         },
         "shadow_vs_embree_ratio": (rays / shadow_s) / raw_rate,
         "shadow_vs_embree_ratio_repeats": shadow_ratios,
+        "bake_shadow_cpu_seconds": shadow_cpu,
+        "raw_embree_cpu_seconds": raw_cpu,
+        "shadow_vs_embree_cpu_ratio": raw_cpu / shadow_cpu if shadow_cpu else None,
     }
     in_s = stages.get("inside", 0.0)
     isect_s = median(w for w, _ in isect)
@@ -240,6 +249,9 @@ def bench_shadow(mode: Mode, threads: int) -> tuple[dict, dict, dict]:
         "samples_per_second": warm["samples"] / total,
         "end_to_end_vs_embree_ratio": (warm["pairs"] / total) / raw_rate,
         "end_to_end_vs_embree_ratio_repeats": [(warm["pairs"] / t) / (rays / w) for t, (w, _) in zip(totals, occ)],
+        "seconds_total_cpu": median(r["cpu_seconds"]["total"] for r in reports),
+        "end_to_end_vs_embree_cpu_ratio": (warm["pairs"] / median(r["cpu_seconds"]["total"] for r in reports))
+                                          / (rays / raw_cpu),
         "rays_saved_by_exact_culling": warm["rays_saved_by_exact_culling"],
         "inside_samples_skipped": warm["inside_samples_skipped"],
         "exact_cull_seconds": stages.get("exact_cull", 0.0),
@@ -275,6 +287,8 @@ def summary(res: dict) -> dict:
         "shadow_vs_embree_ratio_max": max(sh["shadow_vs_embree_ratio_repeats"]),
         "end_to_end_vs_embree_ratio_min": min(e2e["end_to_end_vs_embree_ratio_repeats"]),
         "end_to_end_vs_embree_ratio_max": max(e2e["end_to_end_vs_embree_ratio_repeats"]),
+        "shadow_vs_embree_cpu_ratio": sh["shadow_vs_embree_cpu_ratio"],
+        "end_to_end_vs_embree_cpu_ratio": e2e["end_to_end_vs_embree_cpu_ratio"],
         "rays_saved_by_exact_culling": e2e["rays_saved_by_exact_culling"],
         "exact_culling_speedup": e2e["exact_culling_speedup"],
     }
