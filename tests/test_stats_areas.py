@@ -1,7 +1,7 @@
-"""texel_areas (ies_bake.analysis.stats) is bit-identical to the implementation before its
-clipping was compacted (kept below verbatim from commit 1fa45b8 as the reference path: the same
-float operations in the same order, on polygon arrays that doubled in width at every clip), and
-close to an independent per-texel clip done one polygon at a time in plain Python."""
+"""texel_areas (ies_bake.analysis.stats), whose edge texels take a closed-form overlap (Green's
+theorem on the clamped boundary) instead of polygon clipping, equals the clipping implementation
+(kept below verbatim from commit 1fa45b8 as the reference path) to float64 rounding, and an
+independent per-texel clip done one polygon at a time in plain Python."""
 from __future__ import annotations
 
 import numpy as np
@@ -116,14 +116,18 @@ def _instance(rng, n_tri, snap=None):
 
 @pytest.mark.parametrize("seed,size,snap", [(1, (7, 5), None), (2, (64, 33), None), (3, (16, 16), 16),
                                             (4, (40, 24), 8), (5, (300, 200), None)])
-def test_texel_areas_bit_identical_to_the_previous_path(seed, size, snap):
+def test_texel_areas_equal_the_clipping_path_to_rounding(seed, size, snap):
     rng = np.random.default_rng(seed)
     inst = _instance(rng, 40, snap)
     W, H = size
     cov = (rng.uniform(size=(H, W)) > 0.2).astype(np.float32)
     for c in (None, cov):
         new, ref = texel_areas(inst, W, H, c), previous_texel_areas(inst, W, H, c)
-        assert new.dtype == ref.dtype and np.array_equal(new.view(np.int64), ref.view(np.int64))
+        assert new.dtype == ref.dtype
+        # float64 rounding: both paths work on coordinates up to the map's size in texels (300
+        # here), so they agree to ~1e-13 of a texel's full area, not to the last bit
+        full = float(np.max(ref)) if ref.size else 0.0
+        np.testing.assert_allclose(new, ref, rtol=1e-10, atol=1e-10 * full)
 
 
 def _clip_one(poly, axis, limit, keep_below):
@@ -158,3 +162,31 @@ def test_texel_areas_match_a_polygon_at_a_time_clip():
                     s = sum(p[0] * q[1] - p[1] * q[0] for p, q in zip(poly, poly[1:] + poly[:1]))
                     want[r, c] += 0.5 * abs(s) / (W * H) * ratio[t]
     np.testing.assert_allclose(texel_areas(inst, W, H), want, rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("case", ["random", "on_corners", "slivers", "axis_edges"])
+def test_square_overlap_equals_a_polygon_clip(case):
+    """The closed form for one triangle and one texel square, against clipping the triangle to the
+    square in plain Python, on triangles that straddle, touch or contain the square, vertices on
+    its corners and edges, needle-thin slivers and axis-parallel edges."""
+    from ies_bake.analysis.stats import _square_overlap
+
+    rng = np.random.default_rng({"random": 1, "on_corners": 2, "slivers": 3, "axis_edges": 4}[case])
+    n = 400
+    v = rng.uniform(-0.7, 1.7, size=(n, 3, 2))
+    if case == "on_corners":
+        v = np.round(v * 2) / 2
+    elif case == "slivers":
+        v[:, 2] = v[:, 0] + 1e-9 * rng.normal(size=(n, 2)) + rng.uniform(0, 1, (n, 1)) * (v[:, 1] - v[:, 0])
+    elif case == "axis_edges":
+        v[:, 1, 0] = v[:, 0, 0]
+        v[:, 2, 1] = v[:, 1, 1]
+    got = _square_overlap(v, np.zeros(n), np.zeros(n))
+    want = np.zeros(n)
+    for i in range(n):
+        poly = [tuple(p) for p in v[i]]
+        for axis, lim, below in ((0, 1.0, True), (0, 0.0, False), (1, 1.0, True), (1, 0.0, False)):
+            poly = _clip_one(poly, axis, lim, below) if poly else poly
+        if len(poly) >= 3:
+            want[i] = 0.5 * abs(sum(p[0] * q[1] - p[1] * q[0] for p, q in zip(poly, poly[1:] + poly[:1])))
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14)

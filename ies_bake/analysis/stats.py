@@ -9,7 +9,7 @@ previews, grids, report.html) is the photopic one: the luminance weights of line
 which is what a lux meter reads under that light (a white light gives E = R = G = B).
 
 Area weighting. A texel's lux is the mean over its valid samples (points of its covered part);
-its weight is the exact world area of that part (m^2): each triangle's UV image clipped to the
+its weight is the exact world area of that part (m^2): each triangle's UV image intersected with the
 texel square, times the triangle's world / UV area ratio (:func:`texel_areas`). So lux_avg is
 the surface integral of E over the area, to the accuracy of each texel's sample mean, not the
 mean over texels, which moves with the resolution (partly covered rim texels and densely mapped
@@ -40,61 +40,33 @@ def triangle_ratios(inst) -> np.ndarray:
     return np.divide(world, uva, out=np.zeros_like(world), where=uva > 0)
 
 
-#: Columns of the clipped polygons' vertex arrays when their signed areas are summed: the triangle's
-#: 3 vertices doubled by each of the 4 clips. Clipping keeps only the vertices that survive (at most
-#: 7 for a triangle and a square), but the sum runs over this fixed width, zero-padded, so its
-#: floating-point grouping (numpy's pairwise sum) never depends on how many survived.
-AREA_SUM_WIDTH = 3 * 2 ** 4
-
-
-def _next(a: np.ndarray, wrap: np.ndarray) -> np.ndarray:
-    """(M, P) values of each polygon's next vertex: row j + 1, or row 0 where ``wrap``."""
-    b = np.empty_like(a)
-    b[:-1] = a[1:]
-    b[-1] = a[0]
-    return np.where(wrap, a[0], b)
-
-
-def _clip(xs: np.ndarray, ys: np.ndarray, count: np.ndarray, axis: int, limit: np.ndarray, keep_below: bool):
-    """Sutherland-Hodgman clip of P convex polygons, vertex j of polygon p at (xs[j, p], ys[j, p])
-    ((M, P) each, ``count`` (P,) vertices), against coordinate ``axis`` <= ``limit`` (P,) (or >=
-    with keep_below False): (M', P) xs, ys with M' the largest vertex count left (unused rows
-    zero), counts (P,)."""
-    M, P = xs.shape
-    s = (xs if axis == 0 else ys) - limit
-    if not keep_below:
-        s = -s
-    j = np.arange(M)[:, None]
-    wrap = j + 1 >= count
-    sb = _next(s, wrap)
-    live = j < count
-    ina = s <= 0
-    crossing = ina != (sb <= 0)
+def _square_overlap(v: np.ndarray, col: np.ndarray, row: np.ndarray) -> np.ndarray:
+    """(e,) area, texel units^2, of triangle ``v`` (e, 3, 2) (texel units) within the texel square
+    [col, col + 1] x [row, row + 1]: Green's theorem on the clamped boundary. Each edge adds the
+    signed integral of clamp(y, 0, 1) over its x-range clamped to [0, 1] (in the square's frame);
+    for any simple polygon the sum is +-(the area of the polygon inside the square). Closed form
+    per edge (the part below the square adds 0, above it its width, inside it a trapezoid), a fixed
+    3-term sum per pair: no clipping, no vertex compaction, and no dependence on batch or order."""
+    x = v[:, :, 0] - col[:, None]
+    y = v[:, :, 1] - row[:, None]
+    xb, yb = np.roll(x, -1, axis=1), np.roll(y, -1, axis=1)
+    dx = xb - x
+    u = np.clip(np.minimum(x, xb), 0.0, 1.0)
+    w1 = np.clip(np.maximum(x, xb), 0.0, 1.0)
+    w = w1 - u                                   # the edge's width over the square (0 if vertical)
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(crossing, s / (s - sb), 0.0)
-        cx = xs + t * (_next(xs, wrap) - xs)
-        cy = ys + t * (_next(ys, wrap) - ys)
-    # each vertex if inside, then its edge's crossing if any, in order, compacted to the top
-    keep = np.stack([live & ina, live & crossing], axis=1).reshape(2 * M, P)
-    counts = keep.sum(axis=0)
-    dest = np.cumsum(keep, axis=0)[keep] - 1
-    col = np.broadcast_to(np.arange(P), keep.shape)[keep]
-    rows = max(int(counts.max(initial=0)), 1)
-    out_x, out_y = np.zeros((rows, P)), np.zeros((rows, P))
-    out_x[dest, col] = np.stack([xs, cx], axis=1).reshape(2 * M, P)[keep]
-    out_y[dest, col] = np.stack([ys, cy], axis=1).reshape(2 * M, P)[keep]
-    return out_x, out_y, counts
-
-
-def _polygon_areas(xs: np.ndarray, ys: np.ndarray, count: np.ndarray) -> np.ndarray:
-    """(P,) areas of the polygons of :func:`_clip`'s layout."""
-    M, P = xs.shape
-    j = np.arange(M)[:, None]
-    wrap = j + 1 >= count
-    cross = xs * _next(ys, wrap) - ys * _next(xs, wrap)
-    terms = np.zeros((P, max(AREA_SUM_WIDTH, M)))
-    terms[:, :M] = np.where(j < count, cross, 0.0).T
-    return 0.5 * np.abs(terms.sum(axis=1))
+        s = np.where(dx != 0, (yb - y) / dx, 0.0)
+        p = y + s * (u - x)                      # y at the ends of that width
+        dq = y + s * (w1 - x) - p
+        t0, t1 = np.clip(-p / dq, 0.0, 1.0), np.clip((1.0 - p) / dq, 0.0, 1.0)
+    flat = dq == 0
+    lo = np.where(flat, 0.0, np.minimum(t0, t1))     # the run of the width where 0 <= y <= 1
+    hi = np.where(flat, 1.0, np.maximum(t0, t1))
+    q = p + dq
+    mid = 0.5 * (np.clip(p + lo * dq, 0.0, 1.0) + np.clip(p + hi * dq, 0.0, 1.0))
+    val = w * (lo * (p > 1.0) + (1.0 - hi) * (q > 1.0) + (hi - lo) * mid)
+    val = np.where(flat, w * np.clip(p, 0.0, 1.0), val)
+    return np.abs((np.sign(dx) * val).sum(axis=1))
 
 
 #: Bits of :func:`_corner_codes`: edge e's function > 0 at the corner (bit e), <= 0 (bit 3 + e).
@@ -142,7 +114,7 @@ def _corner_codes(t, xy, orient, c0, r0, rows, cols) -> np.ndarray:
 
 def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = None, rows=None) -> np.ndarray:
     """(H, W) float64 world area, m^2, of each texel's part of the instance: every triangle's UV
-    image clipped exactly to each texel square it touches (float64 polygon clipping), times its
+    image intersected exactly with each texel square it touches (float64, :func:`_square_overlap`), times its
     world / UV area ratio. Texels with ``coverage`` (H, W) 0 (every sample buried, or none) get 0.
 
     rows : (R0, R1) for only texel rows R0..R1-1, as (R1 - R0, W), bit-identical to those rows
@@ -182,7 +154,7 @@ def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = Non
         tri, row = tri_r[entry], row[entry]
         # Most pairs need no clipping: the texel square lies inside the triangle (all four corners
         # on the inner side of every edge: the whole texel) or outside one edge (nothing).
-        # Only the rest, along the triangles' edges, are clipped. Neighbouring texels share
+        # Only the rest, along the triangles' edges, need the exact overlap (_square_overlap). Neighbouring texels share
         # corners, so the edge functions are evaluated once per corner of each triangle's box.
         code = _corner_codes(t, xy, orient, c0, r0, r1 - r0 + 1, c1 - c0 + 1)
         stride = (c1 - c0 + 1)[tri]
@@ -196,13 +168,7 @@ def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = Non
         part = np.where(inside_all, 1.0, 0.0)
         edge = np.flatnonzero(~inside_all & ~outside_any)
         if edge.size:
-            v = xy[tri[edge]]                                     # (e, 3, 2)
-            xs, ys = v[:, :, 0].T.copy(), v[:, :, 1].T.copy()
-            count = np.full(edge.size, 3)
-            ce, re = col[edge].astype(np.float64), row[edge].astype(np.float64)
-            for axis, lim, below in ((0, ce + 1.0, True), (0, ce, False), (1, re + 1.0, True), (1, re, False)):
-                xs, ys, count = _clip(xs, ys, count, axis, lim, below)
-            part[edge] = _polygon_areas(xs, ys, count)
+            part[edge] = _square_overlap(xy[tri[edge]], col[edge].astype(np.float64), row[edge].astype(np.float64))
         # UV units^2 x m^2 per UV unit^2
         area += np.bincount((row - R0) * width + col, part / n * ratio[tri], area.shape[0])
         a = b
