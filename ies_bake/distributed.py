@@ -526,10 +526,11 @@ def cluster_client(workers: int | None = None, scheduler: str | None = None, con
             environ = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
                        if k not in THREAD_CAPS}
             with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
-                # the scheduler's HTTP server on a free port: dask's default 8787 may be taken (by
-                # another cluster), and its warning would reach the CLI's stderr
+                # the scheduler's HTTP server on a free port of the loopback interface: dask's
+                # default 8787 may be taken (by another cluster), and its warning would reach the
+                # CLI's stderr; ":0" alone would listen on every interface
                 cluster = distributed.LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
-                                                   dashboard_address=":0", silence_logs=logging.CRITICAL)
+                                                   dashboard_address="127.0.0.1:0", silence_logs=logging.CRITICAL)
             client = distributed.Client(cluster, timeout=connect_timeout)
             where = f"the local cluster of {workers} workers"
         else:

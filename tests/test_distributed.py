@@ -214,7 +214,7 @@ def test_worker_killed_mid_bake_gives_identical_output(demo, tmp_path):
 
     settings = BakeSettings(texel_density=8.0, previews=False, viewer=False)
     scene = load_scene(demo["scene"])
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
                                   silence_logs=50) as cluster, distributed.Client(cluster) as client:
         pids = client.run(os.getpid)
         bar = _KillingBar(pids.values())
@@ -305,7 +305,7 @@ def test_an_instance_split_over_tasks_equals_the_local_bake():
     # the floor 128^2 texels in bands of 8 rows, the tile one band of its own
     settings = BakeSettings(texel_density=32, min_size=16, samples=2, tile_size=4096, previews=False, viewer=False)
     local = bake(sc, settings)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
                                   silence_logs=50) as cluster, distributed.Client(cluster) as client:
         dist = bake(sc, settings, client=client)
     d = dist.report["distributed"]
@@ -341,7 +341,7 @@ def test_grouped_instance_split_over_tasks_with_emission_equals_the_local_bake(m
     settings = BakeSettings(texel_density=32, min_size=16, samples=2, tile_size=4096, bounces=2, indirect_rays=16,
                             previews=False, viewer=False)
     local = bake(sc, settings, progress=False)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0",
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
                                   silence_logs=50) as cluster, distributed.Client(cluster) as client:
         dist = bake(sc, settings, progress=False, client=client)
     d = dist.report["distributed"]
