@@ -2,7 +2,8 @@
  *
  *     gather_rays        K quasi-Monte Carlo cosine-weighted rays per gather point
  *     gather_hits        Embree's closest-hit primitive -> barycentrics -> lightmap UV -> bilinear
- *                        fetch of the radiosity atlas B (lm/m^2); back faces and misses give 0
+ *                        fetch of the radiosity atlases B (lm/m^2: the total and every light
+ *                        group's, stacked, found once a hit); back faces and misses give 0
  *     gather_accumulate  per gather point: mean over its K rays (the next bounce's irradiance,
  *                        lux), the half-difference of its two independent halves, back-face share
  *
@@ -103,30 +104,39 @@ kernel void gather_rays(const int n_rays, const int lk, const uint bounce, const
     vstore8(tz * lx + bz * ly + nz * lz, t, dir + 2 * n_rays);
 }
 
-/* Radiosity seen by each ray. tri (F, 16) per triangle of the concatenated scene mesh:
- *   [v0.xyz, uv0.u, e1.xyz, uv0.v, e2.xyz, uv1.u, uv1.v, uv2.u, uv2.v, 0]
- * (v0 relative to shift, e1 = v1 - v0, e2 = v2 - v0, metres; UVs of the lightmap set).
+/* Radiosity seen by each ray, in every atlas at once. tri (F, 16) per triangle of the concatenated
+ * scene mesh:
+ *   [v0.xyz, uv0.u, e1.xyz, uv0.v, e2.xyz, uv1.u, uv1.v, uv2.u, uv2.v, map]
+ * (v0 relative to shift, e1 = v1 - v0, e2 = v2 - v0, metres; UVs of the lightmap set; map the
+ * index of the triangle's map, as int bits: one 64-byte line a hit, no second random read).
  * Barycentrics come from Moller-Trumbore on the hit triangle alone; det = e1 . (d x e2) =
  * -d . (e1 x e2) > 0 exactly when the ray meets the counter-clockwise front face, so det <= 0
  * (back face, or edge-on) brings nothing. The hit's UV is looked up bilinearly (texel centres at
  * ((c + 1/2) / W, (r + 1/2) / H), clamped at the map's edges) in the map of the triangle's
- * instance inside ``atlas`` ((texels, 4) float32: R, G, B radiosity, unused). out (4, n):
- * R, G, B and 1 for a back-face hit (else 0). */
-kernel void gather_hits(const int n_rays,
+ * instance inside each of the first ``na`` of the ``n_atlas`` atlases stacked in ``atlas``
+ * ((texels, 4 n_atlas) float32: texel t of atlas a at 4 (t n_atlas + a), R, G, B radiosity,
+ * unused; the total, then the light groups'): the record, barycentrics and taps are found once
+ * for all of them, and each atlas's fetch is the same expression as with one atlas, so the same
+ * bits. Rays q0 .. q0 + m - 1 of the n_rays (m = the global size), out (na, 4, m): R, G, B and 1
+ * for a back-face hit (else 0). */
+kernel void gather_hits(const int n_rays, const int q0, const int m, const int n_atlas, const int na,
                         global const int *prim,         /* (n) closest hit, -1 = miss */
                         global const float *org,        /* (3, n) */
                         global const float *dir,        /* (3, n) */
                         global const float *tri,        /* (F, 16) */
-                        global const int *tri_map,      /* (F) map index of each triangle */
                         global const int *maps,         /* (M, 4) offset (texels), W, H, 0 */
-                        global const float *atlas,      /* (texels, 4) */
-                        global float *out)              /* (4, n) */
+                        global const float *atlas,      /* (texels, 4 n_atlas) */
+                        global float *out)              /* (na, 4, m) */
 {
-    int q = get_global_id(0);
-    if (q >= n_rays)
+    int k = get_global_id(0);
+    if (k >= m)
         return;
+    int q = q0 + k;
     int f = prim[q];
-    float cr = 0.0f, cg = 0.0f, cb = 0.0f, back = 0.0f;
+    float back = 0.0f;
+    int front = 0;
+    int t00 = 0, t01 = 0, t10 = 0, t11 = 0;
+    float w00 = 0.0f, w01 = 0.0f, w10 = 0.0f, w11 = 0.0f;
     if (f >= 0) {
         global const float *t = tri + 16 * f;
         float dx = dir[q], dy = dir[n_rays + q], dz = dir[2 * n_rays + q];
@@ -149,39 +159,53 @@ kernel void gather_hits(const int n_rays,
             }
             float u = t[3] + b1 * (t[11] - t[3]) + b2 * (t[13] - t[3]);
             float v = t[7] + b1 * (t[12] - t[7]) + b2 * (t[14] - t[7]);
-            int m = tri_map[f];
-            int off = maps[4 * m], W = maps[4 * m + 1], H = maps[4 * m + 2];
+            int mi = as_int(t[15]);
+            int off = maps[4 * mi], W = maps[4 * mi + 1], H = maps[4 * mi + 2];
             float x = clamp(u * (float)W - 0.5f, 0.0f, (float)(W - 1));
             float y = clamp(v * (float)H - 0.5f, 0.0f, (float)(H - 1));
             int x0 = (int)x, y0 = (int)y;
             int x1 = min(x0 + 1, W - 1), y1 = min(y0 + 1, H - 1);
             float fx = x - (float)x0, fy = y - (float)y0;
-            global const float *a00 = atlas + 4 * (off + y0 * W + x0);
-            global const float *a01 = atlas + 4 * (off + y0 * W + x1);
-            global const float *a10 = atlas + 4 * (off + y1 * W + x0);
-            global const float *a11 = atlas + 4 * (off + y1 * W + x1);
-            float w00 = (1.0f - fx) * (1.0f - fy), w01 = fx * (1.0f - fy);
-            float w10 = (1.0f - fx) * fy, w11 = fx * fy;
-            cr = w00 * a00[0] + w01 * a01[0] + w10 * a10[0] + w11 * a11[0];
-            cg = w00 * a00[1] + w01 * a01[1] + w10 * a10[1] + w11 * a11[1];
-            cb = w00 * a00[2] + w01 * a01[2] + w10 * a10[2] + w11 * a11[2];
+            t00 = off + y0 * W + x0;
+            t01 = off + y0 * W + x1;
+            t10 = off + y1 * W + x0;
+            t11 = off + y1 * W + x1;
+            w00 = (1.0f - fx) * (1.0f - fy);
+            w01 = fx * (1.0f - fy);
+            w10 = (1.0f - fx) * fy;
+            w11 = fx * fy;
+            front = 1;
         } else {
             back = det < 0.0f ? 1.0f : 0.0f;
         }
     }
-    out[q] = cr;
-    out[n_rays + q] = cg;
-    out[2 * n_rays + q] = cb;
-    out[3 * n_rays + q] = back;
+    for (int g = 0; g < na; ++g) {
+        float cr = 0.0f, cg = 0.0f, cb = 0.0f;
+        if (front) {
+            global const float *a00 = atlas + 4 * (t00 * n_atlas + g);
+            global const float *a01 = atlas + 4 * (t01 * n_atlas + g);
+            global const float *a10 = atlas + 4 * (t10 * n_atlas + g);
+            global const float *a11 = atlas + 4 * (t11 * n_atlas + g);
+            cr = w00 * a00[0] + w01 * a01[0] + w10 * a10[0] + w11 * a11[0];
+            cg = w00 * a00[1] + w01 * a01[1] + w10 * a10[1] + w11 * a11[1];
+            cb = w00 * a00[2] + w01 * a01[2] + w10 * a10[2] + w11 * a11[2];
+        }
+        global float *o = out + 4 * (size_t)m * g;
+        o[k] = cr;
+        o[m + k] = cg;
+        o[2 * m + k] = cb;
+        o[3 * m + k] = back;
+    }
 }
 
 /* Per gather point i: its K rays q = i * K + j, summed in order j = 0 .. K - 1 (one fixed order,
  * so results never depend on the batching), each half on its own. For a cosine-weighted ray set
  * the irradiance is E = (pi / K) sum L = (1 / K) sum B (L = B / pi).
- * out (n, 8): mean R, G, B (lux), back-face share, (E_a - E_b) / 2 R, G, B, 0. */
+ * out (n, 8): mean R, G, B (lux), back-face share, (E_a - E_b) / 2 R, G, B, 0. Row g of a
+ * 2-D launch (one row per atlas) reads hits[g] and writes out[g]. */
 kernel void gather_accumulate(const int n_pts, const int lk,
-                              global const float *hits,   /* (4, n * K) from gather_hits */
-                              global float *out)          /* (n, 8) */
+                              global const float *hits,   /* (rows, 4, n * K) from gather_hits */
+                              global float *out)          /* (rows, n, 8) */
 {
     int i = get_global_id(0);
     if (i >= n_pts)
@@ -189,6 +213,8 @@ kernel void gather_accumulate(const int n_pts, const int lk,
     int K = 1 << lk;
     int half_k = K >> 1;
     int n = n_pts * K;
+    hits += 4 * (size_t)n * get_global_id(1);
+    out += 8 * (size_t)n_pts * get_global_id(1);
     float ar = 0.0f, ag = 0.0f, ab = 0.0f, br = 0.0f, bg = 0.0f, bb = 0.0f, back = 0.0f;
     for (int j = 0; j < half_k; ++j) {
         int q = i * K + j;

@@ -135,8 +135,10 @@ def test_gather_hits_match_twin_and_closed_form(runner):
     nr = n
     bo, bd = r.to_device(np.ascontiguousarray(org.T)), r.to_device(np.ascontiguousarray(d.T))
     out = r.empty(16 * nr)
-    r.launch("gather_hits", nr, np.int32(nr), r.to_device(f), bo, bd, r.to_device(tri), r.to_device(tri_map),
-             r.to_device(maps), r.to_device(atlas), out)
+    rec = tri.copy()
+    rec[:, 15] = tri_map.view(np.float32)                  # the map index rides in word 15
+    r.launch("gather_hits", nr, np.int32(nr), np.int32(0), np.int32(nr), np.int32(1), np.int32(1), r.to_device(f),
+             bo, bd, r.to_device(rec), r.to_device(maps), r.to_device(atlas), out)
     got = r.read(out, np.empty((4, nr), np.float32)).T
     # barycentrics agree to float32 rounding (fused multiply-adds in the kernel); a random atlas
     # steps by up to 10 between texels, so lookups agree to 1e-4 of its range
@@ -195,3 +197,43 @@ def test_gather_origins_carry_each_points_own_error_bound(runner):
     # per point: 1000x farther from the centre is ~1000x the offset (not one scene-wide bound)
     ratio = np.median(bound[n // 2:3 * n // 4]) / np.median(bound[:n // 4])
     assert 300 < ratio < 3000
+
+
+@pytest.mark.parametrize("n_groups, n", [(0, 300), (2, 300), (9, 7000)])   # 7000: two chunks of hits
+def test_stacked_lookup_is_each_atlas_on_its_own_bit_for_bit(runner, n_groups, n):
+    # one lookup of the total and every group atlas (each hit's record and taps found once)
+    # against one lookup per atlas, as the bake ran them before: the same bits; and against the
+    # twin (float64 sums) to float32 rounding
+    rng = np.random.default_rng(6)
+    tri, tri_map, maps, atlas = _scene_tables(rng)
+    lk = 4
+    pos, geo = _points(rng, n)
+    # random hit triangles for the rays of random points: misses, front faces and back faces
+    f = rng.integers(-3, tri.shape[0], n << lk).astype(np.int32)
+    atlases = [atlas] + [rng.uniform(0, 10, atlas.shape).astype(np.float32) for _ in range(n_groups)]
+    rays = {}
+
+    def trace(org, dirs):
+        rays["o"], rays["d"] = np.array(org), np.array(dirs)
+        return f
+
+    key = point_keys(0, np.arange(n))
+    cl = OpenCLBounce(runner, sobol_2d(1 << (lk - 1)), lk)
+    try:
+        cl.set_scene(tri, tri_map, maps)
+        cl.set_atlas(atlas, atlases[1:])
+        got = cl.gather(pos, geo, key, 1, 1e-3, np.zeros(3), trace, groups=True)
+        total = cl.gather(pos, geo, key, 1, 1e-3, np.zeros(3), trace)
+        want = []
+        for a in atlases:
+            cl.set_atlas(a)
+            want.append(cl.gather(pos, geo, key, 1, 1e-3, np.zeros(3), trace))
+    finally:
+        cl.close()
+    want = np.stack(want)
+    assert 0 < want[0, :, 3].mean() < 0.5 and (want[0, :, :3] > 0).mean() > 0.5   # both kinds of hit
+    assert got.shape == (1 + n_groups, n, 8)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(total, want[0])
+    ref = twin.gather_lookup(f, rays["o"], rays["d"], tri, tri_map, maps, atlases, lk)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-3)

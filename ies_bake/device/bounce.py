@@ -7,7 +7,9 @@ from __future__ import annotations
 import numpy as np
 
 from .bounce_twin import scene_magnitudes
+from .limits import RAY_BATCH
 from .runner import Runner
+
 
 
 class OpenCLBounce:
@@ -20,26 +22,31 @@ class OpenCLBounce:
             raise ValueError(f"K = 2^{lk} rays a point: the kernels take 16..4096")
         self.runner, self.lk = runner, int(lk)
         self._sobol = runner.to_device(np.ascontiguousarray(sobol, np.uint32))
-        self._groups: list = []
+        self._n_atlas = 1               # the total, then the light groups (set_atlas)
         self._maps: dict = {}           # slot -> mapped host views of its ray buffers
         self._bufs: dict = {}           # slot -> (origin buffer, direction buffer, rays)
         self._extent, self._mag_max = 0.0, float(np.inf)     # until set_scene
 
     def set_scene(self, tri: np.ndarray, tri_map: np.ndarray, maps: np.ndarray) -> None:
-        """tri (F, 16) float32, tri_map (F,) int32, maps (M, 4) int32: uploaded once per bake."""
+        """tri (F, 16) float32, tri_map (F,) int32, maps (M, 4) int32: uploaded once per bake.
+        The map index goes into word 15 of each record (``gather_hits`` reads it there: one
+        64-byte line a hit instead of a second random read)."""
         r = self.runner
-        self._tri, self._tri_map, self._mapinfo = (r.to_device(np.ascontiguousarray(a)) for a in
-                                                    (tri, tri_map, maps))
+        rec = np.array(tri, np.float32, order="C", copy=True)
+        rec[:, 15] = np.ascontiguousarray(tri_map, np.int32).view(np.float32)
+        self._tri, self._mapinfo = r.to_device(rec), r.to_device(np.ascontiguousarray(maps, np.int32))
         self._extent, self._mag_max = scene_magnitudes(tri)   # bound each point's ray offset
 
     def set_atlas(self, atlas: np.ndarray, groups=()) -> None:
         """atlas (texels, 4) float32 radiosity, lm/m^2: uploaded once per bounce. groups: one more
-        atlas of the same layout per light group, looked up by :meth:`gather_groups`."""
+        atlas of the same layout per light group, looked up by :meth:`gather_groups`. All of them
+        go up stacked, (texels, 4 (1 + G)) (``gather_hits`` reads one texel's atlases from the
+        same cache lines)."""
         self._release()
-        self._atlas = None          # the old ones go before the new ones are allocated
-        self._groups = []
-        self._atlas = self.runner.to_device(np.ascontiguousarray(atlas, np.float32))
-        self._groups = [self.runner.to_device(np.ascontiguousarray(a, np.float32)) for a in groups]
+        self._atlas = None          # the old one goes before the new one is allocated
+        self._n_atlas = 1 + len(groups)
+        stacked = np.stack([np.asarray(a, np.float32) for a in (atlas, *groups)], axis=1)
+        self._atlas = self.runner.to_device(stacked.reshape(stacked.shape[0], -1))
 
     def _soa(self, name: str, a: np.ndarray):
         r = self.runner
@@ -55,7 +62,7 @@ class OpenCLBounce:
         :meth:`rays`, the trace and :meth:`lookup`)."""
         n = int(pos.shape[0])
         if n == 0:
-            return np.empty(((1 + len(self._groups), 0, 8) if groups else (0, 8)), np.float32)
+            return np.empty(((self._n_atlas, 0, 8) if groups else (0, 8)), np.float32)
         org, dirs = self.rays(0, pos, geo, key, bounce, eps, shift)
         return self.lookup(0, trace(org, dirs), n, groups=groups)
 
@@ -96,19 +103,27 @@ class OpenCLBounce:
         see :meth:`gather`). Hands the slot back."""
         r = self.runner
         if n == 0:
-            return np.empty(((1 + len(self._groups), 0, 8) if groups else (0, 8)), np.float32)
+            return np.empty(((self._n_atlas, 0, 8) if groups else (0, 8)), np.float32)
         self._release(slot)
         bo, bd, nr = self._bufs[slot]
-        hits = r.scratch("gather_hits", 16 * nr)
         prim_buf = r.upload("gather_prim", np.ascontiguousarray(prim, np.int32))
-        atlases = [self._atlas] + (list(self._groups) if groups else [])
-        out = np.empty((len(atlases), n, 8), np.float32)
-        res = r.scratch("gather_out", out[0].nbytes)
-        for g, atlas in enumerate(atlases):      # light is linear: each group's lookups on the same hits
-            r.launch("gather_hits", nr, np.int32(nr), prim_buf, bo, bd, self._tri, self._tri_map, self._mapinfo,
-                     atlas, hits)
-            r.launch("gather_accumulate", n, np.int32(n), np.int32(self.lk), hits, res)
-            r.read(res, out[g])
+        na = self._n_atlas if groups else 1
+        out = np.empty((na, n, 8), np.float32)
+        # light is linear: every atlas is looked up on the same hits, each hit's record and taps
+        # found once for all of them; the (na, 4, rays) hit records stay within one batch's size
+        step = max(1, (RAY_BATCH // na) >> self.lk)
+        hits = r.scratch("gather_hits", 16 * na * (min(n, step) << self.lk))
+        for p0 in range(0, n, step):
+            p1 = min(n, p0 + step)
+            m = (p1 - p0) << self.lk
+            res = r.scratch("gather_out", 32 * na * (p1 - p0))
+            r.launch("gather_hits", m, np.int32(nr), np.int32(p0 << self.lk), np.int32(m), np.int32(self._n_atlas),
+                     np.int32(na), prim_buf, bo, bd, self._tri, self._mapinfo, self._atlas, hits)
+            r.launch("gather_accumulate", p1 - p0, np.int32(p1 - p0), np.int32(self.lk), hits, res, rows=na)
+            if p0 == 0 and p1 == n:
+                r.read(res, out)
+            else:
+                out[:, p0:p1] = r.read(res, np.empty((na, p1 - p0, 8), np.float32))
         return out if groups else out[0]
 
     def _release(self, slot: int | None = None) -> None:
@@ -120,4 +135,3 @@ class OpenCLBounce:
         """Hand the mapped ray arrays back and drop the atlas (the runner outlives this)."""
         self._release()
         self._atlas = None
-        self._groups = []

@@ -127,6 +127,15 @@ def gather_accumulate(hits, lk: int) -> np.ndarray:
     return out
 
 
+def gather_lookup(prim, org, dirs, tri, tri_map, maps, atlases, lk: int) -> np.ndarray:
+    """Twin of ``gather_hits`` on stacked atlases followed by ``gather_accumulate`` (2-D, a row
+    an atlas): (A, n, 8) float32, :func:`gather_accumulate` of :func:`gather_hits` for each of
+    the A atlases ``atlases`` (each (texels, 4)) on the same hits (the kernel finds each hit's
+    taps once for all of them; the values are the same)."""
+    return np.stack([gather_accumulate(gather_hits(prim, org, dirs, tri, tri_map, maps, a), lk)
+                     for a in atlases])
+
+
 class BounceTwin:
     """The gather backend in numpy (``--device numpy``); see OpenCLBounce for the interface."""
 
@@ -163,8 +172,7 @@ class BounceTwin:
         if n == 0:
             return np.empty(((len(atlases), 0, 8) if groups else (0, 8)), np.float32)
         org, dirs = self._slots.pop(slot)
-        out = np.stack([gather_accumulate(gather_hits(prim, org, dirs, self.tri, self.tri_map, self.maps, a),
-                                          self.lk) for a in atlases])
+        out = gather_lookup(prim, org, dirs, self.tri, self.tri_map, self.maps, atlases, self.lk)
         return out if groups else out[0]
 
     def close(self) -> None:
