@@ -104,6 +104,29 @@ kernel void gather_rays(const int n_rays, const int lk, const uint bounce, const
     vstore8(tz * lx + bz * ly + nz * lz, t, dir + 2 * n_rays);
 }
 
+/* gather_hits' bilinear fetch of atlas g of the n_atlas stacked in ``atlas`` at taps t.. with
+ * weights w.. (0 unless ``front``), written with the back-face flag to out[g] ((4, m), ray k). */
+inline void ib_fetch(global const float *atlas, int n_atlas, int g, int front, int t00, int t01, int t10,
+                     int t11, float w00, float w01, float w10, float w11, float back, global float *out,
+                     int m, int k)
+{
+    float cr = 0.0f, cg = 0.0f, cb = 0.0f;
+    if (front) {
+        global const float *a00 = atlas + 4 * (t00 * n_atlas + g);
+        global const float *a01 = atlas + 4 * (t01 * n_atlas + g);
+        global const float *a10 = atlas + 4 * (t10 * n_atlas + g);
+        global const float *a11 = atlas + 4 * (t11 * n_atlas + g);
+        cr = w00 * a00[0] + w01 * a01[0] + w10 * a10[0] + w11 * a11[0];
+        cg = w00 * a00[1] + w01 * a01[1] + w10 * a10[1] + w11 * a11[1];
+        cb = w00 * a00[2] + w01 * a01[2] + w10 * a10[2] + w11 * a11[2];
+    }
+    global float *o = out + 4 * (size_t)m * g;
+    o[k] = cr;
+    o[m + k] = cg;
+    o[2 * m + k] = cb;
+    o[3 * m + k] = back;
+}
+
 /* Radiosity seen by each ray, in every atlas at once. tri (F, 16) per triangle of the concatenated
  * scene mesh:
  *   [v0.xyz, uv0.u, e1.xyz, uv0.v, e2.xyz, uv1.u, uv1.v, uv2.u, uv2.v, map]
@@ -179,23 +202,11 @@ kernel void gather_hits(const int n_rays, const int q0, const int m, const int n
             back = det < 0.0f ? 1.0f : 0.0f;
         }
     }
-    for (int g = 0; g < na; ++g) {
-        float cr = 0.0f, cg = 0.0f, cb = 0.0f;
-        if (front) {
-            global const float *a00 = atlas + 4 * (t00 * n_atlas + g);
-            global const float *a01 = atlas + 4 * (t01 * n_atlas + g);
-            global const float *a10 = atlas + 4 * (t10 * n_atlas + g);
-            global const float *a11 = atlas + 4 * (t11 * n_atlas + g);
-            cr = w00 * a00[0] + w01 * a01[0] + w10 * a10[0] + w11 * a11[0];
-            cg = w00 * a00[1] + w01 * a01[1] + w10 * a10[1] + w11 * a11[1];
-            cb = w00 * a00[2] + w01 * a01[2] + w10 * a10[2] + w11 * a11[2];
-        }
-        global float *o = out + 4 * (size_t)m * g;
-        o[k] = cr;
-        o[m + k] = cg;
-        o[2 * m + k] = cb;
-        o[3 * m + k] = back;
-    }
+    /* atlas 0 (the total) outside the loop: with every atlas in the loop the kernel ran ~10 %
+     * slower on the plain bake's single atlas (PoCL, event times, interleaved medians) */
+    ib_fetch(atlas, n_atlas, 0, front, t00, t01, t10, t11, w00, w01, w10, w11, back, out, m, k);
+    for (int g = 1; g < na; ++g)
+        ib_fetch(atlas, n_atlas, g, front, t00, t01, t10, t11, w00, w01, w10, w11, back, out, m, k);
 }
 
 /* Per gather point i: its K rays q = i * K + j, summed in order j = 0 .. K - 1 (one fixed order,

@@ -4,8 +4,8 @@ after one untimed warm-up of each, direct only and with 2 bounces; the figures a
 ratios (grouped / plain, 1 = free) and the stages that grow: ``accumulate`` (the per-group
 accumulation kernel on top of the total's), ``dilate`` + ``stats`` (one more dilation of 3 G
 channels and G area statistics per instance), and with bounces ``gather`` + ``indirect_maps`` +
-``upsample`` (the group radiosity atlases, G more lookups of each traced hit, G upsamplings; the
-rays are traced once). ``relight_seconds``: one :func:`ies_bake.relight` of the grouped result.
+``upsample`` (the group radiosity atlases, stacked with the total's and read by one lookup pass
+that finds each traced hit's record and taps once, G upsamplings; the rays are traced once). ``relight_seconds``: one :func:`ies_bake.relight` of the grouped result.
 Every grouped bake's total is checked bit for bit against the plain bake's.
 """
 from __future__ import annotations
