@@ -237,3 +237,21 @@ def test_stacked_lookup_is_each_atlas_on_its_own_bit_for_bit(runner, n_groups, n
     np.testing.assert_array_equal(total, want[0])
     ref = twin.gather_lookup(f, rays["o"], rays["d"], tri, tri_map, maps, atlases, lk)
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-3)
+
+
+def test_stacked_atlases_over_the_largest_buffer_are_refused_cleanly():
+    from types import SimpleNamespace
+
+    from ies_bake.errors import BakeError
+
+    class SmallDevice:                 # a runner whose device takes buffers of at most 1 KiB
+        device = SimpleNamespace(max_mem_alloc_size=1024)
+
+        def to_device(self, a):
+            return np.array(a)
+
+    be = OpenCLBounce(SmallDevice(), sobol_2d(8), 4)
+    atlas = np.zeros((16, 4), np.float32)          # 256 bytes an atlas
+    be.set_atlas(atlas, [atlas] * 3)               # 4 atlases: exactly 1 KiB, allowed
+    with pytest.raises(BakeError, match="light groups"):
+        be.set_atlas(atlas, [atlas] * 4)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from .bounce_twin import scene_magnitudes
+from ..errors import BakeError
 from .limits import RAY_BATCH
 from .runner import Runner
 
@@ -44,6 +45,12 @@ class OpenCLBounce:
         same cache lines)."""
         self._release()
         self._atlas = None          # the old one goes before the new one is allocated
+        need = 16 * (1 + len(groups)) * int(np.asarray(atlas).shape[0])
+        cap = int(self.runner.device.max_mem_alloc_size)
+        if need > cap:              # one buffer now: refuse cleanly before OpenCL does
+            raise BakeError(None, "--light-groups", f"the stacked radiosity atlases need {need / 2**30:.2f} GiB "
+                            f"(16 bytes a texel, {1 + len(groups)} atlases), over this device's largest buffer "
+                            f"({cap / 2**30:.2f} GiB); lower the lightmap sizes or use fewer light groups")
         self._n_atlas = 1 + len(groups)
         stacked = np.stack([np.asarray(a, np.float32) for a in (atlas, *groups)], axis=1)
         self._atlas = self.runner.to_device(stacked.reshape(stacked.shape[0], -1))
