@@ -43,6 +43,20 @@ def find_chromium() -> str | None:
     return None
 
 
+def chromium_or_skip(*, module: bool = False) -> str:
+    """The system Chromium's path; without one the calling test (``module``: its whole module)
+    skips with the reason, except under CI (``.ci/run`` installs Debian's ``chromium``), where a
+    missing browser is an error, so that the browser tests cannot pass by skipping."""
+    import pytest
+
+    exe = find_chromium()
+    if exe is None:
+        if os.environ.get("CI"):
+            raise RuntimeError("chromium is missing under CI: .ci/run must install it (apt-get install chromium)")
+        pytest.skip("no chromium on this machine (Debian: apt-get install chromium)", allow_module_level=module)
+    return exe
+
+
 class CDPError(RuntimeError):
     pass
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 import io
 import json
 import math
-import os
 import re
 import shutil
 from pathlib import Path
@@ -24,13 +23,9 @@ import pytest
 from ies_bake import BakeSettings
 from ies_bake.outputs.viewer import start_server, write_viewer
 
-from cdp_browser import Chromium, find_chromium
+from cdp_browser import Chromium, chromium_or_skip
 
-CHROMIUM = find_chromium()
-if CHROMIUM is None:
-    if os.environ.get("CI"):
-        raise RuntimeError("chromium is missing under CI: .ci/run must install it (apt-get install chromium)")
-    pytest.skip("no chromium on this machine (Debian: apt-get install chromium)", allow_module_level=True)
+CHROMIUM = chromium_or_skip(module=True)
 
 from test_browser import Surface, ceiling_y  # noqa: E402  (after the skip: test_browser skips the same way)
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import io
 import json
-import os
 import shutil
 from pathlib import Path
 
@@ -21,13 +20,9 @@ import ies_bake
 from ies_bake import BakeSettings
 from ies_bake.outputs.viewer import start_server, write_viewer
 
-from cdp_browser import Chromium, find_chromium
+from cdp_browser import Chromium, chromium_or_skip
 
-CHROMIUM = find_chromium()
-if CHROMIUM is None:
-    if os.environ.get("CI"):
-        raise RuntimeError("chromium is missing under CI: .ci/run must install it (apt-get install chromium)")
-    pytest.skip("no chromium on this machine (Debian: apt-get install chromium)", allow_module_level=True)
+CHROMIUM = chromium_or_skip(module=True)
 
 # inside the demo room (metres, +Y up), in the south-west corner looking north-north-east: floor,
 # ceiling, the table, box_1 and the north and east walls are in view

@@ -93,13 +93,9 @@ def test_report_html_is_self_contained(baked):
 
 
 def test_report_html_in_chromium_matches_report_json(baked):
-    from cdp_browser import Chromium, find_chromium
+    from cdp_browser import Chromium, chromium_or_skip
 
-    exe = find_chromium()
-    if exe is None:
-        if os.environ.get("CI"):
-            raise RuntimeError("chromium is missing under CI: .ci/run must install it")
-        pytest.skip("no chromium on this machine (Debian: apt-get install chromium)")
+    exe = chromium_or_skip()
     out, report = baked
     with Chromium(exe, width=1100, height=900) as b:
         b.navigate((out / "report.html").as_uri())
