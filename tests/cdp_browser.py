@@ -188,6 +188,26 @@ class Chromium:
         r = self.call("Page.captureScreenshot", session=True, format="png")
         return base64.b64decode(r["data"])
 
+    def pixels(self):
+        """The viewport as a (height, width, 3) float64 numpy array of sRGB values 0..255 (asserted
+        to be the page's size: device scale 1)."""
+        import io
+
+        import numpy as np
+        from PIL import Image
+
+        img = np.asarray(Image.open(io.BytesIO(self.screenshot())).convert("RGB"), dtype=np.float64)
+        assert img.shape == (self.height, self.width, 3), img.shape
+        return img
+
+    def load(self, url: str):
+        """Navigate to ``url``, require the page's status "ready" (the console's last errors in the
+        failure), and return :meth:`pixels`."""
+        self.navigate(url)
+        status = self.wait_status()
+        assert status == "ready", f"{status}; console: {self.console_errors[-5:]}"
+        return self.pixels()
+
     def log_tail(self, n: int = 2000) -> str:
         try:
             self._log.flush()

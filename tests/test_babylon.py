@@ -10,7 +10,6 @@ Skips when no Chromium is installed, except under CI (``.ci/run`` installs it), 
 """
 from __future__ import annotations
 
-import io
 import json
 import math
 import re
@@ -64,21 +63,6 @@ def baked(tmp_path_factory):
 def browser():
     with Chromium(CHROMIUM, width=W, height=H, timeout=60.0) as b:
         yield b
-
-
-def _load(browser, url: str) -> np.ndarray:
-    browser.navigate(url)
-    status = browser.wait_status()
-    assert status == "ready", f"{status}; console: {browser.console_errors[-5:]}"
-    return _shot(browser)
-
-
-def _shot(browser) -> np.ndarray:
-    from PIL import Image
-
-    img = np.asarray(Image.open(io.BytesIO(browser.screenshot())).convert("RGB"), dtype=np.float64)
-    assert img.shape == (H, W, 3)
-    return img
 
 
 def _babylon_url(url: str, extra: str = "", gltf: str = "demo_room.baked.gltf") -> str:
@@ -138,7 +122,7 @@ def test_recipe_renders_albedo_times_irradiance_over_pi(baked, browser):
     out, report, luminaires = baked
     url, stop = start_server(out)
     try:
-        img = _load(browser, _babylon_url(url, "&tonemap=linear"))
+        img = browser.load(_babylon_url(url, "&tonemap=linear"))
         assert browser.evaluate("window.babylonTest.version") == BABYLON_VERSION
         maps = browser.evaluate("window.babylonTest.lightmaps()")
         sizes = {i["name"]: (i["width"], i["height"]) for i in report["instances"]}
@@ -183,7 +167,7 @@ def test_recipe_renders_albedo_times_irradiance_over_pi(baked, browser):
         # ... and the same check notices a flip: without vScale = -1 the floor is upside down
         browser.evaluate("window.babylonTest.set({flip: false})")
         assert {m["vScale"] for m in browser.evaluate("window.babylonTest.lightmaps()")} == {1}
-        bad = _shot(browser)
+        bad = browser.pixels()
         la, lb = (_luminance(_linear(_pixel(browser, bad, p))) for p in (a, b))
         assert la < 0.5 * lb, (la / K, lb / K)
 
@@ -218,10 +202,10 @@ def test_babylon_and_three_agree(baked, browser):
     out, _, luminaires = baked
     url, stop = start_server(out)
     try:
-        three = _load(browser, f"{url}index.html?{POSE}&view=lit&tonemap=linear&ev={EV}")
+        three = browser.load(f"{url}index.html?{POSE}&view=lit&tonemap=linear&ev={EV}")
         r = browser.evaluate("(() => { const r = document.getElementById('panel').getBoundingClientRect();"
                              " return [r.left, r.right, r.top, r.bottom]; })()")
-        babylon = _load(browser, _babylon_url(url, "&tonemap=linear"))
+        babylon = browser.load(_babylon_url(url, "&tonemap=linear"))
         keep = np.ones((H, W), bool)
         keep[max(0, int(r[2]) - 3):int(r[3]) + 4, max(0, int(r[0]) - 3):int(r[1]) + 4] = False   # three's panel
         lt, lb = _luminance(three)[keep], _luminance(babylon)[keep]
@@ -236,7 +220,7 @@ def test_babylon_and_three_agree(baked, browser):
 
         browser.evaluate("window.babylonTest.set({tonemap: 'neutral'})")    # the README's default
         assert browser.evaluate("window.babylonTest.lightmaps()[0].toneMapping") is True
-        tone = _shot(browser)
+        tone = browser.pixels()
         pts = _floor_points(luminaires)
         order = sorted(pts, key=lambda n: _luminance(_pixel(browser, babylon, pts[n])))
         assert order == sorted(pts, key=lambda n: _luminance(_pixel(browser, tone, pts[n])))
@@ -262,7 +246,7 @@ def test_primitive_without_material_is_unlit_white(baked, browser, tmp_path):
     floor = Surface(out, ies_bake.load_scene(str(out / Path(report["outputs"]["scene"]).name)), "floor")
     url, stop = start_server(out)
     try:
-        img = _load(browser, _babylon_url(url, "&tonemap=linear"))
+        img = browser.load(_babylon_url(url, "&tonemap=linear"))
         m = next(m for m in browser.evaluate("window.babylonTest.lightmaps()") if m["mesh"] == "floor")
         assert m["albedo"] == [1, 1, 1] and m["unlit"] is True
         for name in ("centre_east", "west", "table_shadow"):

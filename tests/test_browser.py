@@ -8,7 +8,6 @@ Skips when no Chromium is installed, except under CI (``.ci/run`` installs it), 
 """
 from __future__ import annotations
 
-import io
 import json
 import shutil
 from pathlib import Path
@@ -78,21 +77,6 @@ class Surface:
         return self.sample(u, 1.0 - v if flipped else v)
 
 
-def _load(browser, url: str) -> np.ndarray:
-    browser.navigate(url)
-    status = browser.wait_status()
-    assert status == "ready", f"{status}; console: {browser.console_errors[-5:]}"
-    return _shot(browser)
-
-
-def _shot(browser) -> np.ndarray:
-    from PIL import Image
-
-    img = np.asarray(Image.open(io.BytesIO(browser.screenshot())).convert("RGB"), dtype=np.float64)
-    assert img.shape == (H, W, 3)
-    return img
-
-
 def _pixel(browser, img, p, panel) -> np.ndarray:
     """Median RGB (0..255) of the 3 x 3 pixels around world point p, which must be on screen,
     visible (no other surface in front) and clear of the control panel."""
@@ -145,7 +129,7 @@ def test_lux_view_matches_the_exr_and_is_not_upside_down(baked, browser):
     out, report, luminaires = baked
     url, stop = start_server(out)
     try:
-        img = _load(browser, f"{url}index.html?{POSE}&view=lux")
+        img = browser.load(f"{url}index.html?{POSE}&view=lux")
         manifest = browser.evaluate("window.iesbake.manifest")
         maps = browser.evaluate("window.iesbake.lightmaps()")
         panel = _panel(browser)
@@ -186,7 +170,7 @@ def test_lux_view_matches_the_exr_and_is_not_upside_down(baked, browser):
         assert _luminance(_pixel(browser, img, a, panel)) > _luminance(_pixel(browser, img, b, panel)) + 20
 
         # ... and the same check does notice a flip: ?flipy=0 renders them upside down
-        bad = _load(browser, f"{url}index.html?{POSE}&view=lux&flipy=0")
+        bad = browser.load(f"{url}index.html?{POSE}&view=lux&flipy=0")
         assert browser.evaluate("window.iesbake.lightmaps()[0].flipY") is False
         assert decode(_pixel(browser, bad, a, panel))[0] < 0.5 * decode(_pixel(browser, bad, b, panel))[0]
     finally:
@@ -202,7 +186,7 @@ def test_lit_view_is_albedo_times_irradiance_over_pi(baked, browser):
     out, report, luminaires = baked
     url, stop = start_server(out)
     try:
-        img = _load(browser, f"{url}index.html?{POSE}&view=lit")
+        img = browser.load(f"{url}index.html?{POSE}&view=lit")
         lum = _luminance(img)
         # not black: the demo's surfaces have albedos 0.3 (floor) to 0.8 (ceiling), about half of
         # the white the threshold was first set for (25)
@@ -212,7 +196,7 @@ def test_lit_view_is_albedo_times_irradiance_over_pi(baked, browser):
         ev = 1.0
         state = browser.evaluate(f"window.iesbake.set({{tonemap: 'linear', ev: {ev}}})")
         assert abs(state["exposure"] - 2 ** ev * 0.18 * np.pi / 200.0) < 1e-9
-        img = _shot(browser)
+        img = browser.pixels()
         panel = _panel(browser)
         scene = ies_bake.load_scene(report["outputs"]["scene"])
         floor = Surface(out, scene, "floor")
@@ -277,7 +261,7 @@ def test_layers_and_light_group_sliders(baked, browser, tmp_path):
     assert (out / "viewer/layers/floor.indirect.exr") in written
     url, stop = start_server(out)
     try:
-        _load(browser, f"{url}index.html?{POSE}&view=lux")
+        browser.load(f"{url}index.html?{POSE}&view=lux")
         manifest = browser.evaluate("window.iesbake.manifest")
         decode = _decoder(manifest)
         panel = _panel(browser)
@@ -286,7 +270,7 @@ def test_layers_and_light_group_sliders(baked, browser, tmp_path):
             ["total", "direct", "indirect"]
 
         def lux_at(p):
-            return decode(_pixel(browser, _shot(browser), p, panel))[0]
+            return decode(_pixel(browser, browser.pixels(), p, panel))[0]
 
         e_east, e_west = floor.at(east)[0], floor.at(west)[0]
         assert lux_at(east) == pytest.approx(e_east, rel=0.15) and lux_at(west) == pytest.approx(e_west, rel=0.15)
@@ -300,7 +284,7 @@ def test_layers_and_light_group_sliders(baked, browser, tmp_path):
         assert lux_at(west) == pytest.approx(0.5 * e_west, rel=0.15)
         assert lux_at(east) == pytest.approx(2 * e_east, rel=0.15)
         # the slider state survives in the query string form too
-        _load(browser, f"{url}index.html?{POSE}&view=lux&g.west%20lights=0.5")
+        browser.load(f"{url}index.html?{POSE}&view=lux&g.west%20lights=0.5")
         assert lux_at(west) == pytest.approx(0.5 * e_west, rel=0.15)
     finally:
         stop()
@@ -365,8 +349,8 @@ def test_lit_view_uses_the_gltf_base_colour(baked, browser, tmp_path):
     floor = Surface(out, scene, "floor")
     url, stop = start_server(out)
     try:
-        _load(browser, f"{url}index.html?{POSE}&view=lit&tonemap=linear&ev=1")
-        img, panel = _shot(browser), _panel(browser)
+        browser.load(f"{url}index.html?{POSE}&view=lit&tonemap=linear&ev=1")
+        img, panel = browser.pixels(), _panel(browser)
         k = 2 * 0.18 / 200.0
         for name in ("centre_east", "west"):
             p = _floor_points(luminaires)[name]
@@ -394,14 +378,14 @@ def test_baked_light_groups_get_one_dimmer_each(browser, tmp_path):
     p = _floor_points(LUMINAIRES)["under_downlight"]
     url, stop = start_server(out)
     try:
-        _load(browser, f"{url}index.html?{POSE}&view=lux")
+        browser.load(f"{url}index.html?{POSE}&view=lux")
         assert browser.evaluate("document.querySelectorAll('#groups input[type=range]').length") == len(names)
         decode = _decoder(browser.evaluate("window.iesbake.manifest"))
         panel = _panel(browser)
-        full = decode(_pixel(browser, _shot(browser), p, panel))[0]
+        full = decode(_pixel(browser, browser.pixels(), p, panel))[0]
         assert full == pytest.approx(floor.at(p)[0], rel=0.15)
         browser.evaluate(f"window.iesbake.set({{groups: {{{json.dumps(down)}: 0}}}})")
-        off = decode(_pixel(browser, _shot(browser), p, panel))[0]
+        off = decode(_pixel(browser, browser.pixels(), p, panel))[0]
         rest = Surface(out, scene, "floor")          # the total less the group's layer, from the EXR
         rest.lux = rest.lux - ies_bake.read_exr(out / "floor.exr").layers[f"group.{down}"] @ np.array([0.2126, 0.7152, 0.0722])
         assert rest.at(p)[0] < 0.5 * floor.at(p)[0]                  # the downlights are most of it

@@ -32,29 +32,9 @@ from ies_bake.scene.groups import group_name, light_groups
 from ies_bake.photometry import isotropic_profile
 
 from bake_helpers import instance, light, scene, unit_uv_quad
-from test_kernels import DEVICES
+from test_kernels import DEVICES, _scene
 
 RTOL = 1e-5
-
-
-def _kernel_scene(rng, n_lights: int, k: int):
-    """A pack of coloured isotropic and cosine-power lights and k random samples (scene frame)."""
-    from types import SimpleNamespace
-
-    from ies_bake.device.pack import pack_lights
-    from ies_bake.photometry import make_profile
-
-    v = np.linspace(0, 180, 37)
-    profiles = [isotropic_profile(200.0), make_profile(v, [0.0], [300 * np.maximum(np.cos(np.radians(v)), 0) ** 2])]
-    lights = [SimpleNamespace(position=rng.uniform(-2, 2, 3), world_from_light=np.eye(3),
-                              multiplier=float(rng.uniform(0.2, 3)), color=rng.uniform(0.1, 1, 3),
-                              profile=profiles[i % 2]) for i in range(n_lights)]
-    grids = {id(p): p.to_grid(64) for p in profiles}
-    pack = pack_lights(lights, lambda l: grids[id(l.profile)])
-    pos = rng.uniform(-3, 3, (k, 3)).astype(np.float32)
-    nrm = rng.normal(size=(k, 3))
-    nrm = (nrm / np.linalg.norm(nrm, axis=1)[:, None]).astype(np.float32)
-    return pack, pos, nrm, nrm.copy()
 
 
 def _bounce_tables(rng, n: int, F: int = 40, maps=((8, 6), (5, 9))):
@@ -90,7 +70,7 @@ def _groups(result):
 @pytest.mark.parametrize("device", DEVICES)
 def test_accumulate_groups_matches_twin_and_total_kernel(device):
     rng = np.random.default_rng(3)
-    pack, pos, nrm, geo = _kernel_scene(rng, 7, 3000)
+    pack, pos, nrm, geo = _scene(rng, 7, 3000)
     cl_b, np_b = OpenCLBackend(pack, device), NumpyBackend(pack)
     for b in (cl_b, np_b):
         b.load_samples(pos, nrm, geo)
