@@ -115,11 +115,9 @@ class TileRun:
                                                   "inside_samples_skipped": 0})
     groups: object = None       # ies_bake.scene.groups.LightGroups, or None
     members: tuple = ()         # groups.members(pack): each group's packed lights, for accumulate_groups
-    culler: object | None = None      # ies_bake.culling.ExactCuller (built here when None), see exact_culling
+    culler: object | None = None      # ies_bake.culling.ExactCuller from visibility_and_culler, or None
 
     def __post_init__(self):
-        if self.culler is None and self.vis is not None and self.settings.exact_culling:
-            self.culler = ExactCuller(self.vis)     # (a distributed worker's run: built once per scene)
         # Ray arrays reused by every tile (and, with a pooled OpenCL runner, by later bakes):
         # fresh multi-megabyte arrays cost a page fault per 4 KiB.
         runner = getattr(self.backend, "runner", None)

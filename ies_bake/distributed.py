@@ -165,10 +165,7 @@ class _WorkerScene:
             self.tables = triangle_tables(self.scene, self.visibility())
         if self.atlas_key != atlas_key:
             self.bounce.set_scene(*self.tables, info)
-            if len(atlases) > 1:
-                self.bounce.set_atlas(atlases[0], atlases[1:])
-            else:
-                self.bounce.set_atlas(atlases[0])
+            self.bounce.set_atlas(atlases[0], atlases[1:])
             self.atlas_key = atlas_key
         if len(atlases) > 1:
             out = np.empty((len(atlases), pos.shape[0], 8), np.float32)

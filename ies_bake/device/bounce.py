@@ -52,8 +52,12 @@ class OpenCLBounce:
                             f"(16 bytes a texel, {1 + len(groups)} atlases), over this device's largest buffer "
                             f"({cap / 2**30:.2f} GiB); lower the lightmap sizes or use fewer light groups")
         self._n_atlas = 1 + len(groups)
-        stacked = np.stack([np.asarray(a, np.float32) for a in (atlas, *groups)], axis=1)
-        self._atlas = self.runner.to_device(stacked.reshape(stacked.shape[0], -1))
+        if groups:
+            stacked = np.stack([np.asarray(a, np.float32) for a in (atlas, *groups)], axis=1)
+            stacked = stacked.reshape(stacked.shape[0], -1)
+        else:                       # the total alone: no stacking copy
+            stacked = np.ascontiguousarray(atlas, np.float32)
+        self._atlas = self.runner.to_device(stacked)
 
     def _soa(self, name: str, a: np.ndarray):
         r = self.runner

@@ -244,10 +244,7 @@ def gather_indirect(scene, results, settings, vis, runner, eps: float | None, st
                     remote.set_atlas(info, atlas, group_atlases)
                 else:
                     backend.set_scene(tri, owner, info)
-                    if ng:
-                        backend.set_atlas(atlas, group_atlases)
-                    else:
-                        backend.set_atlas(atlas)
+                    backend.set_atlas(atlas, group_atlases)
                 del atlas, group_atlases
             with stages("gather"):
                 coarse = [run(it.pts.pos, it.pts.geo, point_keys(2 * i, it.pts.pix), k) for i, it in enumerate(insts)]
