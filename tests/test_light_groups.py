@@ -209,6 +209,8 @@ def test_relight_refuses_unknown_groups_bad_factors_and_ungrouped_bakes(room, tm
         relight(result, {"nope": 1.0})
     with pytest.raises(BakeError, match="finite number >= 0"):
         relight(result, {"downlight_round": -1.0})
+    with pytest.raises(BakeError, match="exceeds float32"):      # finite, but the lux overflow
+        relight(result, {"downlight_round": 1e300})
     plain = bake(str(room), _settings(), progress=False)
     with pytest.raises(BakeError, match="no light groups"):
         relight(plain, {})

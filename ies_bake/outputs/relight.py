@@ -55,7 +55,12 @@ def combine(layers: dict, factors: dict[str, float], where=None) -> np.ndarray:
             raise BakeError(where, "layers", f"no layer group.{name} (the report lists light group {name!r})")
         part = np.asarray(layer, np.float64) * f
         total = part if total is None else total + part
-    return total.astype(np.float32)
+    with np.errstate(over="ignore", invalid="ignore"):
+        out = total.astype(np.float32)
+    if not np.isfinite(out).all():      # a finite factor so large that the lux leave float32
+        raise BakeError(where, "factors", f"the relit lightmap exceeds float32's range "
+                        f"(largest factor {max(factors.values()):g}); use smaller factors")
+    return out
 
 
 def relight(result_or_outdir, factors: dict) -> dict:
