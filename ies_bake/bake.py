@@ -116,6 +116,7 @@ class TileRun:
     groups: object = None       # ies_bake.scene.groups.LightGroups, or None
     members: tuple = ()         # groups.members(pack): each group's packed lights, for accumulate_groups
     culler: object | None = None      # ies_bake.culling.ExactCuller from visibility_and_culler, or None
+    helper: object | None = None      # the bake's helper ThreadPoolExecutor: texel areas overlap the tiles
 
     def __post_init__(self):
         # Ray arrays reused by every tile (and, with a pooled OpenCL runner, by later bakes):
@@ -146,6 +147,15 @@ class Lightmap:
         self.counts = {"samples": 0, "invalid": 0, "overlap": 0}
         self.group_names = tuple(group_names)
         self.groups = np.zeros((len(self.group_names), (r1 - r0) * W, 3), np.float32) if self.group_names else None
+        self.areas_job = None      # a future of this map's texel_areas (no coverage), see areas_ahead
+
+    def areas_ahead(self, helper) -> None:
+        """Compute the whole map's texel areas on ``helper`` while its tiles are baked: they
+        depend on the geometry and UVs only (the coverage mask is applied in :meth:`finish`), and
+        the helper thread is idle between bands (rasterising one band takes less than lighting
+        it), so the statistics no longer wait for them at the end."""
+        if self.offset == 0 and self.img.shape[0] == self.W * self.H:
+            self.areas_job = helper.submit(texel_areas, self.inst, self.W, self.H)
 
     def finish(self, run: TileRun, areas=None) -> InstanceResult:
         """Dilated and with its statistics; ``areas`` : the instance's (H, W) texel_areas when
@@ -159,8 +169,13 @@ class Lightmap:
         c = self.counts
         layers = {}
         with run.stages("stats"):
+            if areas is None and self.areas_job is not None:
+                # texel_areas(inst, W, H, cov), computed without the coverage while the tiles ran
+                areas = self.areas_job.result()
+                areas.reshape(-1)[cov.reshape(-1) <= 0] = 0.0
             area = texel_areas(self.inst, self.W, self.H, cov) if areas is None else areas
             stats = area_stats(img, cov, area)
+        self.areas_job = None
         if self.groups is not None:      # each group's share, dilated like the total
             with run.stages("dilate"):
                 both = dilate(np.moveaxis(self.groups, 0, 1).reshape(self.H, self.W, -1), cov, run.settings.padding)
@@ -212,6 +227,8 @@ def _bake_bands(run: TileRun, scene, sizes, bands) -> list:
             if current is not None:
                 results.append(finish_lightmap(run, current))
             current = Lightmap(i, scene.instances[i], *sizes[i], group_names=run.groups.names if run.groups else ())
+            if run.helper is not None:
+                current.areas_ahead(run.helper)
         bake_band(run, tex, current)
         if run.bar is not None:
             run.bar.update((r1 - r0) * current.W)
@@ -446,7 +463,8 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
         run = TileRun(settings, backend, vis, float(settings.shadow_bias or 0.0), L,
                    tile_limit(settings, L), stages,
                    shared_bar if shared_bar is not None else bar, hand_on,
-                   {"lights": light_info, "uv_set": int(scene.uv_set)}, culler=vis_state["culler"])
+                   {"lights": light_info, "uv_set": int(scene.uv_set)}, culler=vis_state["culler"],
+                   helper=helper if tasks is None else None)
         if groups is not None:
             run.groups, run.members = groups, groups.members(pack)
         cluster = remote = None

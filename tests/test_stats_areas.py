@@ -169,7 +169,7 @@ def test_square_overlap_equals_a_polygon_clip(case):
     """The closed form for one triangle and one texel square, against clipping the triangle to the
     square in plain Python, on triangles that straddle, touch or contain the square, vertices on
     its corners and edges, needle-thin slivers and axis-parallel edges."""
-    from ies_bake.analysis.stats import _square_overlap
+    from ies_bake.analysis.areas import square_overlap
 
     rng = np.random.default_rng({"random": 1, "on_corners": 2, "slivers": 3, "axis_edges": 4}[case])
     n = 400
@@ -181,7 +181,7 @@ def test_square_overlap_equals_a_polygon_clip(case):
     elif case == "axis_edges":
         v[:, 1, 0] = v[:, 0, 0]
         v[:, 2, 1] = v[:, 1, 1]
-    got = _square_overlap(v, np.zeros(n), np.zeros(n))
+    got = square_overlap(v, np.zeros(n), np.zeros(n))
     want = np.zeros(n)
     for i in range(n):
         poly = [tuple(p) for p in v[i]]

@@ -12,11 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from .. import atomic
+from ..analysis.stats import luma    # Rec. 709 weights: white light gives Y = R = G = B = lux
 from .colormap import INFERNO
 
-# Rec. 709 / sRGB luminance weights: the photometric (Y) part of linear RGB irradiance, so that
-# white light gives Y = R = G = B = illuminance in lux.
-_LUMA = np.array([0.2126, 0.7152, 0.0722])
 # Reinhard x / (1 + x) maps x = 4 to 0.8: the 99th percentile of covered luminance lands there.
 _KEY = 4.0
 _UNCOVERED_GREY = 38                   # 8-bit sRGB value of texels no chart covers
@@ -33,7 +31,7 @@ _LOG_RANGE = 100.0                     # max / 5th percentile above which the sc
 
 
 def _illuminance(rgb: np.ndarray) -> np.ndarray:
-    y = np.asarray(rgb, np.float64) @ _LUMA
+    y = luma(rgb, np.float64)
     return np.where(np.isfinite(y), np.maximum(y, 0.0), 0.0)
 
 
@@ -97,7 +95,7 @@ def tonemap(rgb: np.ndarray, coverage: np.ndarray) -> np.ndarray:
         rgb = np.where(np.isfinite(rgb), rgb, np.float32(0.0))
     rgb = np.maximum(rgb, np.float32(0.0))
     covered = np.asarray(coverage) > 0
-    y = rgb @ _LUMA.astype(np.float32)
+    y = luma(rgb, np.float32)
     p99 = float(percentile(y[covered], 99)) if covered.any() else 0.0
     k = np.float32(_KEY / p99 if p99 > 0 else 1.0)
     scale = k / (np.float32(1.0) + k * y)           # Reinhard on luminance, per-texel factor
