@@ -23,16 +23,22 @@ _LUX_SIZE = (640, 480)                 # false-colour picture, px
 _MAP_BOX = (10, 30, 540, 440)          # x, y, width, height the lightmap is fitted into, px
 _BAR_BOX = (566, 40, 18, 400)          # colour bar x, y, width, height, px
 # zlib levels: 1 writes a 2048^2 tone-mapped PNG ~4x faster than the default 6 for a file about
-# 10 % larger; the small legend picture is worth level 6
+# 10 % larger; the 640 x 480 false-colour picture takes level 3 (the room's: 42 ms and 86 KB,
+# level 6 51 ms and 72 KB, level 1 40 ms and 96 KB)
 _TONEMAP_ZLIB = 1
-_LUX_ZLIB = 6
+_LUX_ZLIB = 3
 _LUX_MAX_TEXELS = 1024                 # false-colour map subsampled to at most this per side
 _LOG_RANGE = 100.0                     # max / 5th percentile above which the scale is logarithmic
 
 
 def _illuminance(rgb: np.ndarray) -> np.ndarray:
+    """float64 photopic lux, negatives and non-finite values 0 (in place: see tonemap)."""
     y = luma(rgb, np.float64)
-    return np.where(np.isfinite(y), np.maximum(y, 0.0), 0.0)
+    bad = None if np.isfinite(y.sum()) else ~np.isfinite(y)
+    np.maximum(y, 0.0, out=y)
+    if bad is not None:
+        y[bad] = 0.0
+    return y
 
 
 def _srgb_to_linear(v: np.ndarray) -> np.ndarray:
@@ -56,7 +62,10 @@ del _starts, _inside
 
 def srgb8(lin: np.ndarray) -> np.ndarray:
     """rint(255 * sRGB(lin)) as uint8 for float32 ``lin`` in [0, 1] (sRGB transfer function)."""
-    q = (lin * np.float32(_BUCKETS)).astype(np.int32)
+    # the float32 product truncated straight into int32, as astype(np.int32) truncates it, without
+    # a float temporary the size of the image
+    q = np.empty(lin.shape, np.int32)
+    np.multiply(lin, np.float32(_BUCKETS), out=q, casting="unsafe")
     out = _BUCKET_CODE[q]
     out += lin >= _BUCKET_EDGE[q]
     return out
@@ -90,16 +99,21 @@ def tonemap(rgb: np.ndarray, coverage: np.ndarray) -> np.ndarray:
     L / (1 + L), applied to luminance so hues are kept; uncovered texels are dark grey.
     Computed in float32 (a 2048^2 map in ~0.3 s).
     """
-    rgb = np.asarray(rgb, np.float32)
-    if not np.isfinite(rgb).all():
-        rgb = np.where(np.isfinite(rgb), rgb, np.float32(0.0))
-    rgb = np.maximum(rgb, np.float32(0.0))
+    # Every step works in place on one float32 copy: fresh image-sized temporaries cost a page
+    # fault per 4 KiB, which on the benchmark VMs is more than the arithmetic (the arithmetic and
+    # its order are unchanged, so are the bits).
+    lin = np.maximum(np.asarray(rgb, np.float32), np.float32(0.0))
+    if not np.isfinite(lin.sum(dtype=np.float64)):       # a NaN or inf somewhere (float64 cannot overflow)
+        lin[~np.isfinite(lin)] = 0.0                     # as np.where(isfinite, rgb, 0), then max 0
     covered = np.asarray(coverage) > 0
-    y = luma(rgb, np.float32)
+    y = luma(lin, np.float32)
     p99 = float(percentile(y[covered], 99)) if covered.any() else 0.0
     k = np.float32(_KEY / p99 if p99 > 0 else 1.0)
-    scale = k / (np.float32(1.0) + k * y)           # Reinhard on luminance, per-texel factor
-    lin = np.clip(rgb * scale[..., None], 0.0, 1.0)
+    scale = np.multiply(y, k, out=y)                # Reinhard on luminance, per-texel factor:
+    scale += np.float32(1.0)
+    np.divide(k, scale, out=scale)                  # k / (1 + k y)
+    np.multiply(lin, scale[..., None], out=lin)
+    np.clip(lin, 0.0, 1.0, out=lin)
     out = srgb8(lin)
     out[~covered] = _UNCOVERED_GREY
     return out
@@ -184,13 +198,17 @@ def lux_png(name: str, rgb, coverage) -> bytes:
 
     step = max(1, -(-max(lux.shape) // _LUX_MAX_TEXELS))
     sub, sub_cov = lux[::step, ::step], covered[::step, ::step]
-    pixels = INFERNO[colour_index(sub, scale, vmin, vmax)]
-    pixels[~sub_cov] = _BAD_GREY
-    img = Image.fromarray(np.ascontiguousarray(pixels), "RGB")
     h, w = sub.shape
     fit = min(_MAP_BOX[2] / w, _MAP_BOX[3] / h)
     size = (max(1, round(w * fit)), max(1, round(h * fit)))
-    img = img.resize(size, Image.Resampling.NEAREST)
+    # Only the texels the nearest-neighbour resize keeps are coloured: resizing an image of
+    # texel indices the same way says which (the mapping does not depend on the pixel mode), so
+    # the picture is the one resizing the whole coloured map gives, for a fraction of the work.
+    keep = np.asarray(Image.fromarray(np.arange(h * w, dtype=np.int32).reshape(h, w), "I")
+                      .resize(size, Image.Resampling.NEAREST)).reshape(-1)
+    pixels = INFERNO[colour_index(sub.reshape(-1)[keep], scale, vmin, vmax)]
+    pixels[~sub_cov.reshape(-1)[keep]] = _BAD_GREY
+    img = Image.fromarray(np.ascontiguousarray(pixels.reshape(size[1], size[0], 3)), "RGB")
 
     canvas = Image.new("RGB", _LUX_SIZE, (255, 255, 255))
     x0 = _MAP_BOX[0] + (_MAP_BOX[2] - size[0]) // 2
