@@ -34,14 +34,17 @@ def dilate(image: np.ndarray, coverage: np.ndarray, padding: int) -> np.ndarray:
         np.copyto(out, img, where=filled[..., None], casting="unsafe")
         return out
 
-    # Work on a 1-texel zero border so neighbour reads never need bounds checks, and on flat
-    # indices (a neighbour is a fixed offset away).
-    val = np.zeros((H + 2, W + 2, C), dtype=np.float32)
-    np.copyto(val[1:-1, 1:-1], img, where=filled[..., None], casting="unsafe")
+    # The mask has a 1-texel empty border, so neighbour reads never need bounds checks, and
+    # flat indices (a neighbour is a fixed offset away). The values are written straight into
+    # the result: a bordered copy would cost one more image of fresh pages, and a border texel's
+    # value is never read (its mask is False, so it is weighted 0; its index is clipped in range).
+    out = np.zeros((H, W, C), dtype=np.float32)
+    np.copyto(out, img, where=filled[..., None], casting="unsafe")
     mask = np.zeros((H + 2, W + 2), dtype=bool)
     mask[1:-1, 1:-1] = filled
-    flat_val, flat_mask = val.reshape(-1, C), mask.reshape(-1)
-    steps = [dr * (W + 2) + dc for dr, dc in _OFFSETS]
+    flat_val, flat_mask = out.reshape(-1, C), mask.reshape(-1)
+    steps = [(dr * (W + 2) + dc, dr * W + dc) for dr, dc in _OFFSETS]     # in the mask, in the result
+
     for _ in range(padding):
         # Frontier: empty texels with a filled 8-neighbour (one boolean pass over the image);
         # only those are averaged, so the cost follows the gutter, not the image.
@@ -52,13 +55,18 @@ def dilate(image: np.ndarray, coverage: np.ndarray, padding: int) -> np.ndarray:
         at = np.flatnonzero(grown)
         if at.size == 0:
             break
+        r, c = np.divmod(at, W + 2)
+        here = (r - 1) * W + (c - 1)                 # the frontier texels' flat indices in the result
         acc = np.zeros((at.size, C), dtype=np.float64)
         cnt = np.zeros(at.size, dtype=np.float64)
-        for step in steps:
+        for step, shift in steps:
             m = flat_mask[at + step]
-            acc += flat_val[at + step] * m[:, None]
+            # a neighbour across the map's edge has m False; its clipped index reads some texel
+            # that np.where then ignores (not even a non-finite value gets through)
+            v = flat_val[np.clip(here + shift, 0, H * W - 1)]
+            acc += np.where(m[:, None], v, np.float32(0.0))
             cnt += m
         # Written after all reads: a pass only sees the previous pass's texels.
-        flat_val[at] = (acc / cnt[:, None]).astype(np.float32)
+        flat_val[here] = (acc / cnt[:, None]).astype(np.float32)
         flat_mask[at] = True
-    return val[1:-1, 1:-1].copy()
+    return out
