@@ -75,8 +75,13 @@ def _group_bounds(tri, group, n: int):
     g = group[order]
     starts = np.flatnonzero(np.r_[True, g[1:] != g[:-1]])
     t = tri[order]
-    lo[g[starts]] = np.minimum.reduceat(t.min(axis=1), starts, axis=0)
-    hi[g[starts]] = np.maximum.reduceat(t.max(axis=1), starts, axis=0)
+    # the p points' min and max as p - 1 elementwise ufuncs: a reduction over a short middle axis
+    # of (m, p, 3) runs ~4x slower (the same values)
+    tmin, tmax = t[:, 0], t[:, 0]
+    for j in range(1, t.shape[1]):
+        tmin, tmax = np.minimum(tmin, t[:, j]), np.maximum(tmax, t[:, j])
+    lo[g[starts]] = np.minimum.reduceat(tmin, starts, axis=0)
+    hi[g[starts]] = np.maximum.reduceat(tmax, starts, axis=0)
     return lo, hi
 
 
@@ -156,10 +161,14 @@ class ExactCuller:
         fn = np.asarray(vis.face_normals, np.float64).astype(np.float32)
         self.n_triangles = idx.shape[0]
         v = pos[idx] if idx.size else np.zeros((0, 3, 3))
-        lo_s = v.reshape(-1, 3).min(axis=0) if idx.size else np.zeros(3)
-        hi_s = v.reshape(-1, 3).max(axis=0) if idx.size else np.zeros(3)
+        # bounds over the vertices the triangles use, each once (the values of v, fewer of them)
+        used = np.zeros(pos.shape[0], bool)
+        used[idx.reshape(-1)] = True
+        pu = pos[used]
+        lo_s = pu.min(axis=0) if idx.size else np.zeros(3)
+        hi_s = pu.max(axis=0) if idx.size else np.zeros(3)
         self.size = float(np.linalg.norm(hi_s - lo_s))
-        magnitude = float(np.abs(v).max()) if idx.size else 0.0
+        magnitude = float(np.abs(pu).max()) if idx.size else 0.0
         #: metres: how close a ray may pass a triangle that Embree may still report hit
         self.margin = 4.0 * TRACER_ERROR * magnitude + 1e-6 * (1.0 + self.size)
         self.reach = REACH_MARGIN * (1.0 + self.size)
@@ -171,7 +180,7 @@ class ExactCuller:
                   & (fn[:, (b + 1) % 3] == 0.0) & (fn[:, (b + 2) % 3] == 0.0))
             aligned[ok] = b
         cell = np.maximum((hi_s - lo_s) / GROUP_CELLS, 1e-9)
-        cent = v.mean(axis=1)
+        cent = (v[:, 0] + v[:, 1] + v[:, 2]) / 3.0      # v.mean(axis=1), the same sums, faster
         ci = np.clip(((cent - lo_s) / cell).astype(np.int64), 0, GROUP_CELLS - 1)
         # groups: (axis b, normal sign, c, 2-D cell of the two other axes)
         g = aligned >= 0
