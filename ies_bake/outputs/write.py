@@ -78,38 +78,23 @@ def _write_instance(folder: Path, names: tuple[str, str, str], r, settings, info
     header. Returns the seconds spent on the EXR and on the previews."""
     exr, png, lux = names
     t = time.perf_counter()
-    jobs, spans = [], {}
-
-    def timed(key, fn):
-        t0 = time.perf_counter()
-        fn()
-        spans[key] = time.perf_counter() - t0
-
-    # The two previews are made on threads while this one writes the EXR: each of the three is
-    # mostly numpy passes and zlib, which release the GIL (measured on the 1024^2 room: 0.23 s one
-    # after another, 0.14 s side by side on 2 cores).
-    with ThreadPoolExecutor(max_workers=2, thread_name_prefix="ies_bake-previews") as pool:
-        if settings.previews:
-            jobs = [pool.submit(timed, "png", lambda: atomic.write_bytes(folder / png, tonemap_png(r.irradiance, r.coverage))),
-                    pool.submit(timed, "lux", lambda: atomic.write_bytes(folder / lux, lux_png(r.name, r.irradiance, r.coverage)))]
-        attributes = {
-            "units": "lux (lm/m^2) per channel; A = texel coverage",
-            "version": __version__,
-            "instance": r.name,
-            "node": int(r.node),
-            "settings": settings.to_dict(),
-            "uv_set": info["uv_set"],
-            "lights": info["lights"],
-        }
-        timed("exr", lambda: write_exr(folder / exr, r.irradiance, r.coverage, half=settings.half, layers=r.layers,
-                                       attributes=attributes))
-        for j in jobs:
-            j.result()          # a preview's error (a full disk) is raised here, after the EXR's
-    wall = time.perf_counter() - t
-    # the wall time split in proportion to each part's own time (they overlap)
-    own = spans["exr"] + spans.get("png", 0.0) + spans.get("lux", 0.0)
-    exr_share = wall * spans["exr"] / own if own > 0 else wall
-    return exr_share, wall - exr_share
+    write_exr(folder / exr, r.irradiance, r.coverage, half=settings.half, layers=r.layers, attributes={
+        "units": "lux (lm/m^2) per channel; A = texel coverage",
+        "version": __version__,
+        "instance": r.name,
+        "node": int(r.node),
+        "settings": settings.to_dict(),
+        "uv_set": info["uv_set"],
+        "lights": info["lights"],
+    })
+    te = time.perf_counter()
+    # The previews follow the EXR on this thread. Making them on two threads beside it was
+    # measured twice (whole room processes, A/B, medians of 10): no faster on 2 cores, ~0.2 s
+    # more CPU in one of the runs (three sets of image-sized temporaries at once).
+    if settings.previews:
+        atomic.write_bytes(folder / png, tonemap_png(r.irradiance, r.coverage))
+        atomic.write_bytes(folder / lux, lux_png(r.name, r.irradiance, r.coverage))
+    return te - t, time.perf_counter() - te
 
 
 class LightmapWriter:
