@@ -190,3 +190,28 @@ def test_square_overlap_equals_a_polygon_clip(case):
         if len(poly) >= 3:
             want[i] = 0.5 * abs(sum(p[0] * q[1] - p[1] * q[0] for p, q in zip(poly, poly[1:] + poly[:1])))
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14)
+
+
+def test_a_bakes_statistics_weigh_texels_by_their_areas_under_its_coverage():
+    """The bake computes each map's texel areas on its helper thread while the tiles are lit
+    (without the coverage, applied at the end): its statistics must be those of
+    texel_areas(inst, W, H, coverage) computed here, exactly, for every instance of a scene of
+    two maps with buried samples (a box standing on the floor)."""
+    from bake_helpers import instance, light, scene, unit_uv_quad
+    from ies_bake import BakeSettings, bake
+    from ies_bake.analysis.stats import area_stats
+    from ies_bake.photometry import isotropic_profile
+    from ies_bake.scene.shapes import box
+
+    floor = instance(unit_uv_quad("floor", (-2.0, 0.0, 2.0), (4.0, 0.0, 0.0), (0.0, 0.0, -4.0)), name="floor")
+    crate = instance(box("crate", (0.3, 0.25, -0.2), (1.0, 0.5, 0.8)), name="crate")
+    sc = scene([floor, crate], [light(isotropic_profile(300.0), np.array([0.5, 2.0, 0.4]))])
+    res = bake(sc, BakeSettings(resolution=48, samples=2, padding=2, previews=False, viewer=False))
+    buried = 0
+    for inst, r in zip(sc.instances, res.instances):
+        want = area_stats(r.irradiance, r.coverage, texel_areas(inst, r.width, r.height, r.coverage))
+        for key, value in want.items():
+            assert r.stats[key] == value, (r.name, key)
+        buried += r.stats["invalid_samples"]
+    assert buried > 0          # some floor samples lie under the crate
+    assert all(r.stats["area_m2"] > 0 for r in res.instances)

@@ -5,15 +5,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ies_bake.analysis import areas
 from ies_bake.analysis.stats import texel_areas
 from ies_bake.scene import Instance
 
 
-@pytest.mark.parametrize("W,H,cuts", [(33, 64, [0, 1, 7, 30, 64]), (200, 150, [0, 75, 150]), (64, 48, [0, 48])])
-def test_row_bands_join_into_the_whole_maps_areas_bit_for_bit(W, H, cuts):
+@pytest.mark.parametrize("W,H,cuts,chunk", [(33, 64, [0, 1, 7, 30, 64], None), (200, 150, [0, 75, 150], None),
+                                            (64, 48, [0, 48], None), (33, 64, [0, 5, 6, 40, 64], 7),
+                                            (200, 150, [0, 13, 150], 101)])
+def test_row_bands_join_into_the_whole_maps_areas_bit_for_bit(W, H, cuts, chunk, monkeypatch):
+    if chunk is not None:
+        # chunks of (triangle, row) pairs that end inside triangles' row ranges and bands
+        monkeypatch.setattr(areas, "_PAIR_CHUNK", chunk)
     rng = np.random.default_rng(W * H)
-    # many overlapping triangles with random UVs: most texels sum several triangles' parts, and
-    # the pair chunks (2^18 pairs) are cut inside triangles' bounding boxes
+    # many overlapping triangles with random UVs: most texels sum several triangles' parts
     m = 3 * 60
     P = rng.normal(size=(m, 3)).astype(np.float32)
     uv = rng.uniform(0.0, 1.0, size=(m, 2)).astype(np.float32)
