@@ -20,8 +20,10 @@ import numpy as np
 #: rounding could put across an edge is measured exactly rather than taken as whole (coordinates
 #: are at most 32768 texels, where float64 rounding is ~1e-11)
 _INNER_MARGIN = 1e-7
-#: (triangle, row) pairs handled at once: bounds the working set
+#: (triangle, row) pairs handled at once, and texels of their rows' extents (bounded by each
+#: triangle's box): these bound the working set (~40 bytes a texel), whatever the triangle sizes
 _PAIR_CHUNK = 1 << 15
+_TEXEL_CHUNK = 1 << 18
 
 
 def triangle_ratios(inst) -> np.ndarray:
@@ -130,10 +132,16 @@ def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = Non
     tris = np.flatnonzero(ok)
     # every (triangle, row) pair, triangle after triangle, in chunks fixed by the triangles alone
     # (not by ``rows``), so that a band's texels see the same sums as the whole map's
-    tri_all, row_all = _runs(r0[tris], (r1 - r0)[tris])
-    tri_all = tris[tri_all]
-    for a in range(0, tri_all.shape[0], _PAIR_CHUNK):
-        tri, row = tri_all[a:a + _PAIR_CHUNK], row_all[a:a + _PAIR_CHUNK]
+    at, row_all = _runs(r0[tris], (r1 - r0)[tris])
+    tri_all = tris[at]
+    box_cols = (np.clip(np.ceil(xmax[tris]), 0, width) - np.clip(np.floor(xmin[tris]), 0, width)).astype(np.int64)
+    ends = np.cumsum(box_cols[at] + 1)                   # texels a pair can touch, running total
+    a = 0
+    while a < tri_all.shape[0]:
+        base = int(ends[a - 1]) if a else 0
+        b = min(a + _PAIR_CHUNK, max(a + 1, int(np.searchsorted(ends, base + _TEXEL_CHUNK, side="right"))))
+        tri, row = tri_all[a:b], row_all[a:b]
+        a = b
         if rows is not None:
             keep = (row >= R0) & (row < R1)
             tri, row = tri[keep], row[keep]
