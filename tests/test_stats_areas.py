@@ -215,3 +215,22 @@ def test_a_bakes_statistics_weigh_texels_by_their_areas_under_its_coverage():
         buried += r.stats["invalid_samples"]
     assert buried > 0          # some floor samples lie under the crate
     assert all(r.stats["area_m2"] > 0 for r in res.instances)
+
+
+def test_texel_areas_of_big_triangles_stay_within_a_bounded_working_set():
+    """Two triangles covering a 1024^2 map: every (triangle, row) pair holds a thousand texels, so
+    chunks must be bounded by texels as well as by pairs (about 40 bytes a texel of a chunk of
+    2^18), not by the pairs alone (which would expand the whole map's runs at once)."""
+    import tracemalloc
+
+    uv = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [0.0, 1.0], [1.0, 0.0]])
+    P = np.array([[0, 0, 0], [4, 0, 0], [0, 0, 4], [4, 0, 4], [0, 0, 4], [4, 0, 0]], np.float32)
+    inst = Instance("m", 0, 0, np.eye(4), P, P, uv.astype(np.float32), np.arange(6).reshape(-1, 3))
+    tracemalloc.start()
+    try:
+        area = texel_areas(inst, 1024, 1024)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert area.sum() == pytest.approx(16.0, rel=1e-12)          # the quad's world area, m^2
+    assert peak < area.nbytes + (32 << 20)                        # result 8 MB + a chunk's working set
