@@ -13,7 +13,7 @@ from ies_bake.device.opencl import PAIR_BLOCK, OpenCLBackend
 from ies_bake.device.pack import pack_lights
 from ies_bake.device.numpy_twin import NumpyBackend
 from ies_bake.visibility import BruteForceVisibility, EmbreeVisibility
-from test_kernels import DEVICES, _scene
+from test_kernels import DEVICES, _backends, _scene
 from test_visibility import box, make_scene, quad
 
 
@@ -107,9 +107,7 @@ def test_device_culling_and_ray_batches_match_a_host_compaction(device, seed):
     L, k = 5, 3001                                # k not a multiple of PAIR_BLOCK: short last blocks
     pack, pos, nrm, geo = _scene(rng, L, k)
     valid = rng.random(k) > 0.3
-    cl_b, np_b = OpenCLBackend(pack, device), NumpyBackend(pack)
-    for b in (cl_b, np_b):
-        b.load_samples(pos, nrm, geo)
+    cl_b, np_b = _backends(pack, device, pos, nrm, geo)
     host = cl_b.contribution(valid=valid)
     assert np.all(host[:, ~valid] == 0) and (host[:, valid] > 0).any()
     ref = np_b.contribution(valid=valid)

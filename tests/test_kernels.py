@@ -77,6 +77,14 @@ def _scene(rng, n_lights, k):
     return pack, pos, nrm, geo
 
 
+def _backends(pack, device, pos, nrm, geo):
+    """(OpenCL backend on ``device``, numpy twin) of ``pack``, both loaded with the same samples."""
+    cl_b, np_b = OpenCLBackend(pack, device), NumpyBackend(pack)
+    for b in (cl_b, np_b):
+        b.load_samples(pos, nrm, geo)
+    return cl_b, np_b
+
+
 @pytest.fixture(scope="module", params=DEVICES)
 def device(request):
     return request.param
@@ -92,9 +100,7 @@ def test_opencl_device_present():
 def test_contribution_matches_numpy_twin(device, seed):
     rng = np.random.default_rng(seed)
     pack, pos, nrm, geo = _scene(rng, 9, 5000)
-    cl_b, np_b = OpenCLBackend(pack, device), NumpyBackend(pack)
-    for b in (cl_b, np_b):
-        b.load_samples(pos, nrm, geo)
+    cl_b, np_b = _backends(pack, device, pos, nrm, geo)
     got, ref = cl_b.contribution(), np_b.contribution()
     assert got.shape == ref.shape == (9, 5000)
     scale = ref.max(axis=1, keepdims=True)
@@ -109,9 +115,7 @@ def test_contribution_matches_numpy_twin(device, seed):
 def test_shadow_rays_match_numpy_twin(device):
     rng = np.random.default_rng(5)
     pack, pos, nrm, geo = _scene(rng, 4, 3000)
-    cl_b, np_b = OpenCLBackend(pack, device), NumpyBackend(pack)
-    for b in (cl_b, np_b):
-        b.load_samples(pos, nrm, geo)
+    cl_b, np_b = _backends(pack, device, pos, nrm, geo)
     pairs = rng.choice(4 * 3000, size=5000, replace=False).astype(np.int32)
     light, sample = pairs // 3000, pairs % 3000
     x = pack.position[light, :3].astype(np.float64)
@@ -151,9 +155,7 @@ def test_shadow_rays_match_numpy_twin(device):
 def test_accumulate_matches_numpy_twin(device):
     rng = np.random.default_rng(9)
     pack, pos, nrm, geo = _scene(rng, 6, 4000)
-    cl_b, np_b = OpenCLBackend(pack, device), NumpyBackend(pack)
-    for b in (cl_b, np_b):
-        b.load_samples(pos, nrm, geo)
+    cl_b, np_b = _backends(pack, device, pos, nrm, geo)
     contrib = np_b.contribution()
     counts = rng.integers(1, 9, size=1000)
     start = np.r_[0, np.cumsum(counts)]

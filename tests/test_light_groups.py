@@ -23,8 +23,6 @@ import pytest
 from ies_bake import BakeError, BakeSettings, GltfError, bake, relight, write_outputs
 from ies_bake.cli import main
 from ies_bake.demo.room import build_demo_scene
-from ies_bake.device.numpy_twin import NumpyBackend
-from ies_bake.device.opencl import OpenCLBackend
 from ies_bake.outputs.exr import read_exr
 from ies_bake.scene import load_scene
 from ies_bake.scene.gltf_builder import GltfBuilder
@@ -32,7 +30,7 @@ from ies_bake.scene.groups import group_name, light_groups
 from ies_bake.photometry import isotropic_profile
 
 from bake_helpers import instance, light, scene, unit_uv_quad
-from test_kernels import DEVICES, _scene
+from test_kernels import DEVICES, _backends, _scene
 
 RTOL = 1e-5
 
@@ -71,9 +69,7 @@ def _groups(result):
 def test_accumulate_groups_matches_twin_and_total_kernel(device):
     rng = np.random.default_rng(3)
     pack, pos, nrm, geo = _scene(rng, 7, 3000)
-    cl_b, np_b = OpenCLBackend(pack, device), NumpyBackend(pack)
-    for b in (cl_b, np_b):
-        b.load_samples(pos, nrm, geo)
+    cl_b, np_b = _backends(pack, device, pos, nrm, geo)
     contrib = np_b.contribution().astype(np.float32)
     start = np.r_[0, np.cumsum(rng.integers(1, 7, 600))]
     start = np.r_[start[start < 3000], 3000].astype(np.int32)
