@@ -156,10 +156,9 @@ def texel_areas(inst, width: int, height: int, coverage: np.ndarray | None = Non
         c_hi = np.clip(np.ceil(hi), 0, width).astype(np.int64)
         c_hi = np.maximum(c_hi, c_lo)               # a strip the triangle misses: no texels
         # whole texels: inside both cross-sections (with a margin), within the extent
-        i_lo = np.clip(np.ceil(np.maximum(l0, l1) + _INNER_MARGIN), c_lo, c_hi)
-        i_hi = np.clip(np.floor(np.minimum(h0, h1) - _INNER_MARGIN), c_lo, c_hi)
-        i_lo = np.where(np.isfinite(i_lo), i_lo, c_lo).astype(np.int64)
-        i_hi = np.where(np.isfinite(i_hi), i_hi, c_lo).astype(np.int64)
+        # (a line that misses the triangle gives +-inf, which the clip turns into an empty run)
+        i_lo = np.clip(np.ceil(np.maximum(l0, l1) + _INNER_MARGIN), c_lo, c_hi).astype(np.int64)
+        i_hi = np.clip(np.floor(np.minimum(h0, h1) - _INNER_MARGIN), c_lo, c_hi).astype(np.int64)
         empty = i_hi <= i_lo
         i_lo = np.where(empty, c_hi, i_lo)            # no whole run: every texel is an edge texel
         i_hi = np.where(empty, c_hi, i_hi)

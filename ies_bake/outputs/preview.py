@@ -31,14 +31,19 @@ _LUX_MAX_TEXELS = 1024                 # false-colour map subsampled to at most 
 _LOG_RANGE = 100.0                     # max / 5th percentile above which the scale is logarithmic
 
 
+def _nonnegative_finite(a: np.ndarray) -> np.ndarray:
+    """``a`` with negatives, NaN and infinities set to 0, in place (no image-sized temporary
+    unless some value is not finite: fresh pages are dear, see tonemap). The float64 sum cannot
+    overflow for float32 or lux-sized float64 values, so it is finite exactly when every value is."""
+    np.maximum(a, 0.0, out=a)
+    if not np.isfinite(a.sum(dtype=np.float64)):
+        a[~np.isfinite(a)] = 0.0
+    return a
+
+
 def _illuminance(rgb: np.ndarray) -> np.ndarray:
-    """float64 photopic lux, negatives and non-finite values 0 (in place: see tonemap)."""
-    y = luma(rgb, np.float64)
-    bad = None if np.isfinite(y.sum()) else ~np.isfinite(y)
-    np.maximum(y, 0.0, out=y)
-    if bad is not None:
-        y[bad] = 0.0
-    return y
+    """float64 photopic lux, negatives and non-finite values 0."""
+    return _nonnegative_finite(luma(rgb, np.float64))
 
 
 def _srgb_to_linear(v: np.ndarray) -> np.ndarray:
@@ -102,9 +107,7 @@ def tonemap(rgb: np.ndarray, coverage: np.ndarray) -> np.ndarray:
     # Every step works in place on one float32 copy: fresh image-sized temporaries cost a page
     # fault per 4 KiB, which on the benchmark VMs is more than the arithmetic (the arithmetic and
     # its order are unchanged, so are the bits).
-    lin = np.maximum(np.asarray(rgb, np.float32), np.float32(0.0))
-    if not np.isfinite(lin.sum(dtype=np.float64)):       # a NaN or inf somewhere (float64 cannot overflow)
-        lin[~np.isfinite(lin)] = 0.0                     # as np.where(isfinite, rgb, 0), then max 0
+    lin = _nonnegative_finite(np.array(rgb, np.float32))
     covered = np.asarray(coverage) > 0
     y = luma(lin, np.float32)
     p99 = float(percentile(y[covered], 99)) if covered.any() else 0.0
