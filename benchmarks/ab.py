@@ -32,13 +32,20 @@ def _child_env(checkout: Path) -> dict:
     return env
 
 
+class CommandFailed(Exception):
+    """The timed command exited non-zero (its last stderr line says why)."""
+
+
 def run_once(checkout: Path, args: list[str]) -> tuple[float, float]:
     """(wall seconds, CPU seconds) of one ``python -m ies_bake.cli ARGS`` under ``checkout``."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "ies_bake.cli", *args], env=_child_env(checkout),
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=True)
+    done = subprocess.run([sys.executable, "-m", "ies_bake.cli", *args], env=_child_env(checkout),
+                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     wall = time.perf_counter() - t0
+    if done.returncode != 0:
+        why = (done.stderr.strip().splitlines() or [""])[-1]
+        raise CommandFailed(f"ies-bake {' '.join(args)} exited {done.returncode} under {checkout}: {why}")
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
@@ -79,7 +86,14 @@ def main(argv: list[str] | None = None) -> int:
         if not (side / "ies_bake" / "__init__.py").is_file():
             print(f"ab.py: {side} is not an ies_bake checkout (no ies_bake/__init__.py)", file=sys.stderr)
             return 2
-    res = ab(opts.base.resolve(), opts.head.resolve(), argv[cut + 1:], max(1, opts.n))
+    try:
+        res = ab(opts.base.resolve(), opts.head.resolve(), argv[cut + 1:], max(1, opts.n))
+    except CommandFailed as e:
+        print(f"ab.py: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("ab.py: interrupted", file=sys.stderr)
+        return 130
     for name in ("base", "head"):
         r = res[name]
         print(f"{name}: {r['checkout']}\n  wall median {r['wall_median']:.3f} s "

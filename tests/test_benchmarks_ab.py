@@ -34,3 +34,9 @@ def test_ab_refuses_a_folder_that_is_not_a_checkout(tmp_path, capsys):
     assert ab.main(["--base", str(tmp_path), "--", "--version"]) == 2
     assert "not an ies_bake checkout" in capsys.readouterr().err
     assert ab.main(["--base", str(REPO)]) == 2          # no "--": nothing to run
+    assert "usage" in capsys.readouterr().err
+    # a command that fails is one line naming the side and the command's own error, exit 2
+    missing = tmp_path / "missing.gltf"
+    assert ab.main(["--base", str(REPO), "-n", "1", "--", "bake", str(missing), "-o", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "exited 2 under" in err[0] and "missing.gltf" in err[0]
