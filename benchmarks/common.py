@@ -255,7 +255,19 @@ def provenance(mode: Mode) -> dict:
         "git_commit": _git("rev-parse", "HEAD"),
         "git_dirty": None if status is None else bool(status),
         "load_average_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        # the process settings of ies_bake.process (run.py makes the CLI's own), and the kernel's
+        # transparent huge page mode, which decides what the huge-page setting is worth
+        "process_environment": {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS",
+                                                               "NUMPY_MADVISE_HUGEPAGE")},
+        "transparent_hugepage": _read_text("/sys/kernel/mm/transparent_hugepage/enabled"),
     }
+
+
+def _read_text(path: str) -> str | None:
+    try:
+        return Path(path).read_text().strip()
+    except OSError:
+        return None
 
 
 

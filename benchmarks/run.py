@@ -37,6 +37,14 @@ if str(REPO) not in sys.path:  # a source checkout: ies_bake need not be install
 
 PACKAGE = "ies_bake_benchmarks"
 
+if __name__ == "__main__":
+    # the in-process sections time the bake under the process settings the CLI gives itself
+    # (one BLAS thread, no huge pages for numpy), which must be made before numpy is imported;
+    # provenance records them
+    from ies_bake.process import tune_cli_process
+
+    tune_cli_process()
+
 
 def _load_package():
     # This folder as a package under a private name: a bare ``import scenes`` (or a namespace

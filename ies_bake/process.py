@@ -11,9 +11,19 @@ Measured on the benchmark room's ``ies-bake bake`` (``benchmarks/run.py --sectio
   where the user has not set ``OPENBLAS_NUM_THREADS`` (or ``OMP_NUM_THREADS``) and only before numpy
   is first imported (the setting is read when OpenBLAS loads). A/B, medians of 10 processes:
   process CPU 1.87 -> 1.77 s, wall within the noise.
-* Not done: keeping freed memory in glibc's heap (mallopt M_MMAP_THRESHOLD / M_TRIM_THRESHOLD)
-  cut the bake's page faults by ~30 % but made the process slower on the benchmark VM: numpy's
-  large arrays, when mapped on their own, get transparent huge pages, heap memory does not.
+* **No transparent huge pages for numpy's arrays.** numpy asks the kernel for huge pages
+  (``madvise(MADV_HUGEPAGE)``) on every large array. Where THP is in "madvise" mode, each first
+  touch of such an array then faults in, zeroes and may compact memory 2 MiB at a time: on the
+  benchmark VM 100 MB of fresh arrays took 0.38-0.45 s with the advice and 0.05 s without it. A bake
+  allocates and frees its tile buffers and previews as it goes, so it pays this again and again
+  for little TLB gain (it streams through its arrays once). Set ``NUMPY_MADVISE_HUGEPAGE=0``
+  (numpy's own switch, read when numpy is first imported) unless the user set it. Measured, the
+  room's ``ies-bake bake``, three interleaved pairs: 1.68 / 1.68 / 1.38 s -> 1.29 / 1.26 / 1.28 s wall,
+  system time 0.79 -> 0.27 s; the 80k-triangle warm bake in one process 1.47 -> 1.32 s.
+* Not done: keeping freed memory in glibc's heap (``MALLOC_MMAP_THRESHOLD_`` /
+  ``MALLOC_TRIM_THRESHOLD_``, which only take effect from the process's start) cuts the page faults
+  by another third, but the room's process went only 1.25 -> 1.19 s (three pairs, within the
+  noise), for 30 MB more resident memory; and with huge pages on it was slower.
 """
 from __future__ import annotations
 
@@ -30,6 +40,17 @@ def single_thread_blas() -> bool:
     return True
 
 
+def no_numpy_hugepages() -> bool:
+    """numpy's arrays on ordinary pages unless the user said otherwise; True where it was set here
+    (only possible before numpy's first import)."""
+    if "numpy" in sys.modules or "NUMPY_MADVISE_HUGEPAGE" in os.environ:
+        return False
+    os.environ["NUMPY_MADVISE_HUGEPAGE"] = "0"
+    return True
+
+
 def tune_cli_process() -> None:
-    """The settings above, for the ``ies-bake`` process."""
+    """The settings above, for the ``ies-bake`` process (and, through its environment, the worker
+    processes of ``--workers``)."""
     single_thread_blas()
+    no_numpy_hugepages()

@@ -9,6 +9,7 @@ import importlib.util
 import io
 import json
 import math
+import os
 import statistics
 import sys
 from datetime import datetime
@@ -73,6 +74,9 @@ def test_provenance_names_the_machine(run):
     assert prov["packages"]["numpy"] == numpy.__version__
     assert prov["packages"]["pyopencl"] == pyopencl.VERSION_TEXT
     datetime.fromisoformat(prov["date_utc"])
+    # the process settings the timings ran under, as this process has them
+    assert prov["process_environment"] == {k: os.environ.get(k) for k in (
+        "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "NUMPY_MADVISE_HUGEPAGE")}
     assert prov["git_commit"] is None or (len(prov["git_commit"]) == 40
                                           and all(c in "0123456789abcdef" for c in prov["git_commit"]))
     assert prov["harness_seconds"] > 0

@@ -1,5 +1,6 @@
-"""ies_bake.process: the ``ies-bake`` process runs OpenBLAS on one thread, unless the user chose,
-and a library import never touches the environment."""
+"""ies_bake.process: the ``ies-bake`` process runs OpenBLAS on one thread and keeps numpy's arrays
+off transparent huge pages, unless the user chose otherwise, and a library import never touches
+the environment."""
 from __future__ import annotations
 
 import json
@@ -15,7 +16,7 @@ PROBE = ("import json, os, sys\n"
 
 
 def _run(code: str, **env_changes) -> list:
-    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "NUMPY_MADVISE_HUGEPAGE")}
     env.update(env_changes)
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -34,8 +35,8 @@ def test_the_users_own_thread_settings_are_kept():
 
 def test_importing_the_package_leaves_the_environment_alone():
     code = ("import json, os\nimport ies_bake\nfrom ies_bake import BakeSettings\n"
-            "print(json.dumps([os.environ.get('OPENBLAS_NUM_THREADS')]))\n")
-    assert _run(code) == [None]
+            "print(json.dumps([os.environ.get('OPENBLAS_NUM_THREADS'), os.environ.get('NUMPY_MADVISE_HUGEPAGE')]))\n")
+    assert _run(code) == [None, None]
 
 
 def test_the_cli_sets_it_for_its_own_process():
@@ -44,3 +45,45 @@ def test_the_cli_sets_it_for_its_own_process():
             "print(json.dumps([rc, os.environ.get('OPENBLAS_NUM_THREADS')]))\n")
     _rc, value = _run(code)
     assert value == "1"
+
+
+HUGE_PROBE = ("import json, os\n"
+              "{before}\n"
+              "import ies_bake.process as p\n"
+              "set_here = p.no_numpy_hugepages()\n"
+              "import numpy\n"
+              "get = getattr(numpy._core.multiarray, '_get_madvise_hugepage', None)\n"
+              "print(json.dumps([set_here, os.environ.get('NUMPY_MADVISE_HUGEPAGE'), get() if get else None]))\n")
+
+
+def _run_huge(before: str, **env_changes) -> list:
+    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+    env.update(env_changes)
+    out = subprocess.run([sys.executable, "-c", HUGE_PROBE.format(before=before)], env=env,
+                         capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_numpy_huge_pages_are_turned_off_before_numpy_and_only_then():
+    set_here, value, numpy_uses = _run_huge("")
+    assert (set_here, value) == (True, "0")
+    if numpy_uses is not None:        # numpy read the switch: its arrays get no MADV_HUGEPAGE
+        assert numpy_uses is False
+    # numpy already imported: it has read its setting, so nothing is changed
+    assert _run_huge("import numpy")[:2] == [False, None]
+
+
+def test_the_users_own_huge_page_setting_is_kept():
+    set_here, value, numpy_uses = _run_huge("", NUMPY_MADVISE_HUGEPAGE="1")
+    assert (set_here, value) == (False, "1")
+    if numpy_uses is not None:
+        assert numpy_uses is True
+
+
+def test_the_cli_turns_huge_pages_off_for_its_own_process():
+    code = ("import json, os\nimport ies_bake.cli as cli\n"
+            "rc = cli.main(['devices'])\n"
+            "print(json.dumps([os.environ.get('NUMPY_MADVISE_HUGEPAGE')]))\n")
+    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == ["0"]
