@@ -22,7 +22,7 @@ from . import __version__
 from .errors import IesBakeError, printable
 from .jsonutil import dumps
 from .preflight import check_output_folder
-from .process import tune_cli_process
+from .process import exit_now, tune_cli_process
 from .settings import BakeSettings
 
 
@@ -372,5 +372,12 @@ def main(argv: list[str] | None = None) -> int:
         return 1
 
 
+def run() -> None:
+    """The ``ies-bake`` console script and ``python -m ies_bake.cli``: :func:`main`, then the
+    process ends at once with its exit code (ies_bake.process.exit_now). A traceback that
+    ``--debug`` lets out ends the process the usual way."""
+    exit_now(main())
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

@@ -20,6 +20,13 @@ Measured on the benchmark room's ``ies-bake bake`` (``benchmarks/run.py --sectio
   (numpy's own switch, read when numpy is first imported) unless the user set it. Measured, the
   room's ``ies-bake bake``, three interleaved pairs: 1.68 / 1.68 / 1.38 s -> 1.29 / 1.26 / 1.28 s wall,
   system time 0.79 -> 0.27 s; the 80k-triangle warm bake in one process 1.47 -> 1.32 s.
+* **The process ends without tearing the interpreter down.** Once :func:`ies_bake.cli.main` has
+  returned, every output is written, fsynced and renamed into place, and every temporary folder,
+  worker pool and cluster is closed; what is left is the interpreter's finalization (freeing every
+  module, the OpenCL context and the Embree scene one object at a time), 0.05-0.08 s of the room's
+  process. :func:`exit_now` runs the ``atexit`` handlers (weakref finalizers, thread pools'
+  joins, logging's flush), flushes stdout and stderr, and ends the process with the exit code.
+  Measured, three pairs: 0.07-0.08 s from ``main``'s return to the process's end -> 0.02 s.
 * Not done: keeping freed memory in glibc's heap (``MALLOC_MMAP_THRESHOLD_`` /
   ``MALLOC_TRIM_THRESHOLD_``, which only take effect from the process's start) cuts the page faults
   by another third, but the room's process went only 1.25 -> 1.19 s (three pairs, within the
@@ -47,6 +54,21 @@ def no_numpy_hugepages() -> bool:
         return False
     os.environ["NUMPY_MADVISE_HUGEPAGE"] = "0"
     return True
+
+
+def exit_now(code: int) -> None:
+    """End the ``ies-bake`` process with ``code`` after its ``atexit`` handlers, without the
+    interpreter's teardown (above). Only for the process's last step: nothing may still be in
+    flight (every file is closed by then, each through an atomic rename)."""
+    import atexit
+
+    atexit._run_exitfuncs()     # not public API, but the one way to run what exit would run
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):      # a closed pipe or stream: nothing more can reach it
+            pass
+    os._exit(int(code))
 
 
 def tune_cli_process() -> None:

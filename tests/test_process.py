@@ -1,6 +1,7 @@
 """ies_bake.process: the ``ies-bake`` process runs OpenBLAS on one thread and keeps numpy's arrays
 off transparent huge pages, unless the user chose otherwise, and a library import never touches
-the environment."""
+the environment; the process ends through exit_now, which keeps what a normal exit does (the exit
+handlers, the buffered output, the exit code)."""
 from __future__ import annotations
 
 import json
@@ -87,3 +88,36 @@ def test_the_cli_turns_huge_pages_off_for_its_own_process():
     env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert json.loads(out.stdout.strip().splitlines()[-1]) == ["0"]
+
+
+def test_exit_now_runs_the_exit_handlers_flushes_and_keeps_the_code(tmp_path):
+    marker, kept = tmp_path / "atexit.txt", tmp_path / "finalized"
+    kept.mkdir()
+    code = ("import atexit, pathlib, shutil, sys, tempfile, weakref\n"
+            "import ies_bake.process as p\n"
+            f"atexit.register(lambda: pathlib.Path({str(marker)!r}).write_text('ran'))\n"
+            # a weakref finalizer (what tempfile.TemporaryDirectory uses) runs at exit too
+            "class Holder: pass\n"
+            "h = Holder()\n"
+            f"weakref.finalize(h, shutil.rmtree, {str(kept)!r})\n"
+            "sys.stdout.write('no newline, still buffered')\n"
+            "sys.stderr.write('to stderr')\n"
+            "p.exit_now(3)\n"
+            "print('never reached')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 3
+    assert out.stdout == "no newline, still buffered"
+    assert out.stderr == "to stderr"
+    assert marker.read_text() == "ran"
+    assert not kept.exists()
+
+
+def test_the_cli_module_exits_with_mains_code(tmp_path):
+    # python -m ies_bake.cli goes through run() -> exit_now: the error line and code 2 survive
+    out = subprocess.run([sys.executable, "-m", "ies_bake.cli", "bake", str(tmp_path / "missing.gltf"),
+                          "-o", str(tmp_path / "out")], capture_output=True, text=True)
+    assert out.returncode == 2
+    assert out.stderr.startswith("ies-bake: error:") and "missing.gltf" in out.stderr
+    assert "Traceback" not in out.stderr
+    out = subprocess.run([sys.executable, "-m", "ies_bake.cli", "devices"], capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.rstrip().endswith("numpy (reference twin, always available)")

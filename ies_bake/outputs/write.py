@@ -89,8 +89,10 @@ def _write_instance(folder: Path, names: tuple[str, str, str], r, settings, info
     })
     te = time.perf_counter()
     # The previews follow the EXR on this thread. Making them on two threads beside it was
-    # measured twice (whole room processes, A/B, medians of 10): no faster on 2 cores, ~0.2 s
-    # more CPU in one of the runs (three sets of image-sized temporaries at once).
+    # measured three times (whole room processes, A/B, medians of 10): no faster on 2 cores, ~0.2 s
+    # more CPU in one of the runs (three sets of image-sized temporaries at once). OpenEXR's own
+    # threads already compress the EXR on every core; the last try, with numpy off huge pages
+    # (ies_bake.process), made the EXR slower by what the previews gained (wall 0.997x).
     if settings.previews:
         atomic.write_bytes(folder / png, tonemap_png(r.irradiance, r.coverage))
         atomic.write_bytes(folder / lux, lux_png(r.name, r.irradiance, r.coverage))
