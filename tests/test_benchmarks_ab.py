@@ -40,3 +40,50 @@ def test_ab_refuses_a_folder_that_is_not_a_checkout(tmp_path, capsys):
     assert ab.main(["--base", str(REPO), "-n", "1", "--", "bake", str(missing), "-o", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "exited 2 under" in err[0] and "missing.gltf" in err[0]
+
+
+def test_ab_gap_idles_before_every_timed_process_only(tmp_path, monkeypatch):
+    ab = _ab()
+    events = []
+    real_run = ab.run_once
+    monkeypatch.setattr(ab, "run_once", lambda checkout, args: (events.append("run"), real_run(checkout, args))[1])
+    res = ab.ab(REPO, REPO, ["--version"], 2, gap=0.25, sleep=lambda s: events.append(s))
+    # two untimed warm-ups, then (idle, run) for each of the 2 x 2 timed processes
+    assert events == ["run", "run"] + [0.25, "run"] * 4
+    assert res["gap_seconds"] == 0.25 and len(res["base"]["wall_seconds"]) == 2
+    events.clear()
+    ab.ab(REPO, REPO, ["--version"], 1, sleep=lambda s: events.append(s))
+    assert events == ["run"] * 4            # no gap: nothing idles
+
+
+def _fake_checkout(root: Path, answer: str) -> Path:
+    """A folder laid out as a checkout whose ``ies_bake.cli`` prints ``answer`` to stderr and
+    exits 3: which package a child imported shows in the error ab.py reports."""
+    pkg = root / "ies_bake"
+    pkg.mkdir(parents=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "cli.py").write_text(f"import sys\nprint({answer!r}, file=sys.stderr)\nsys.exit(3)\n")
+    return root
+
+
+def test_each_side_runs_its_own_checkout_even_from_inside_another(tmp_path, monkeypatch, capsys):
+    # run from inside this checkout (where `python -m` would import it first): the fake base's own
+    # cli must be the one that runs, and its failure is reported as that side's
+    ab = _ab()
+    fake = _fake_checkout(tmp_path / "fake", "fake checkout's cli ran")
+    monkeypatch.chdir(REPO)
+    assert ab.main(["--base", str(fake), "--head", str(REPO), "-n", "1", "--", "--version"]) == 2
+    err = capsys.readouterr().err
+    assert "fake checkout's cli ran" in err and f"under {fake}" in err
+    ab.check_side(REPO)                       # this checkout resolves to itself
+
+
+def test_a_side_whose_package_is_shadowed_is_refused(tmp_path, monkeypatch):
+    # a folder with ies_bake/__init__.py whose children would import another copy (here: the
+    # probe sees a different file) is refused before anything is timed
+    ab = _ab()
+    fake = _fake_checkout(tmp_path / "fake", "x")
+    monkeypatch.setattr(ab, "PROBE", "print('/elsewhere/ies_bake/__init__.py')")
+    import pytest
+    with pytest.raises(ab.CommandFailed, match="imports ies_bake from /elsewhere"):
+        ab.check_side(fake)
