@@ -92,7 +92,7 @@ def _write_instance(folder: Path, names: tuple[str, str, str], r, settings, info
     # measured three times (whole room processes, A/B, medians of 10): no faster on 2 cores, ~0.2 s
     # more CPU in one of the runs (three sets of image-sized temporaries at once). OpenEXR's own
     # threads already compress the EXR on every core; the last try, with numpy off huge pages
-    # (ies_bake.process), made the EXR slower by what the previews gained (wall 0.997x).
+    # (ies_bake.process): wall 0.973x back to back, 1.026x (CPU 1.083x) with 3 s between processes.
     if settings.previews:
         atomic.write_bytes(folder / png, tonemap_png(r.irradiance, r.coverage))
         atomic.write_bytes(folder / lux, lux_png(r.name, r.irradiance, r.coverage))
