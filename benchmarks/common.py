@@ -50,6 +50,7 @@ class Mode:
         one bake takes longer than point_repeat_below_s seconds
     process_resolution, process_repeats : the ``process`` section's room (lightmap side, timed
         ``ies-bake bake`` processes after one untimed warm-up)
+    process_idle_s : seconds idle before each timed room process (see sections/process.py)
     process_numpy_resolution : the small room both devices bake for the numpy-twin ratio
     indirect_* : the ``indirect`` section's room (lightmap side, triangles), its error curve
         (``indirect_rays`` values), the reference run's ray count and the K whose gather rays are
@@ -76,6 +77,7 @@ class Mode:
     process_resolution: int = 1024
     process_repeats: int = 5
     process_numpy_resolution: int = 256
+    process_idle_s: float = 3.0
     indirect_resolution: int = 512
     indirect_triangles: int = 60_000
     indirect_rays: tuple = (64, 128, 256, 512, 1024, 2048)
@@ -118,7 +120,7 @@ MODES = {
                  "triangles": ("triangles", [1_000, 2_000], {}),
                  "tile_size": ("tile_size", [256, 1024], {})},
         point_timeout_s=120.0, point_repeats=1, point_repeat_below_s=0.0,
-        process_resolution=64, process_repeats=1, process_numpy_resolution=32,
+        process_resolution=64, process_repeats=1, process_numpy_resolution=32, process_idle_s=0.0,
         indirect_resolution=32, indirect_triangles=2_000, indirect_rays=(16, 32), indirect_reference_rays=64,
         indirect_rate_rays=16, distributed_resolution=64, distributed_triangles=1_000, distributed_lights=2,
         groups_resolution=24),

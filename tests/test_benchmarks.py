@@ -225,6 +225,31 @@ def test_process_split(run):
     assert close(n["numpy_vs_opencl_process"], n["numpy_wall_seconds"] / n["opencl_wall_seconds"])
     assert all(r["device"] == "numpy" for r in n["numpy_runs"])
     assert s["room_process_seconds"] == p["wall_seconds"] and s["room_write_seconds"] == sp["write"]
+    assert p["idle_before_each_seconds"] == SMOKE.process_idle_s
+
+
+def test_process_runs_idle_before_each_timed_bake(tmp_path, monkeypatch):
+    """Each timed room process follows ``idle`` seconds of sleep (a user's single run, see
+    sections/process.py); the smoke mode's runs do not wait, the others' do."""
+    proc = bench.sections.load(["process"])[0]
+    events = []
+
+    def fake_run(cmd, env, cwd, timeout=600):
+        out = Path(cmd[cmd.index("-o") + 1])
+        out.mkdir(parents=True)
+        (out / "report.json").write_text(json.dumps({"seconds": {"total": 1.0}, "pairs": 1, "rays": 1,
+                                                     "device": {"program": "binary cache"}}))
+        events.append("bake")
+        return 1.5, None
+
+    monkeypatch.setattr(proc, "_run", fake_run)
+    monkeypatch.setattr(proc.time, "sleep", lambda s: events.append(s))
+    runs = proc._timed_bakes(tmp_path, {}, tmp_path / "room.gltf", 64, 2, "t", idle=2.5)
+    assert events == [2.5, "bake", 2.5, "bake"] and len(runs) == 2
+    events.clear()
+    proc._timed_bakes(tmp_path, {}, tmp_path / "room.gltf", 64, 1, "u")
+    assert events == ["bake"]
+    assert SMOKE.process_idle_s == 0 and bench.MODES["quick"].process_idle_s > 0
 
 
 def test_import_profile_counts_self_time_once():

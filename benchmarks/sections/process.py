@@ -24,6 +24,13 @@ repeat is a new process; the split:
   (pyopencl and embreex in the bake, OpenEXR and the preview code in the write) are in its time;
 - ``other``: the wall time left (argument parsing, thread and OpenCL teardown, exit).
 
+Each timed room process starts after ``Mode.process_idle_s`` seconds of idle (3 s; 0 in
+``--smoke``), as a user's single run does: on a VM with free page reporting (the benchmark VM's
+guest kernel hands free memory back to the host after ~2 s), a process started right after another
+reuses the memory the last one freed, while one started after a pause faults it in from the host
+again. Back to back the room's process measured 1.15-1.17 s, after 3 s idle 1.23 s (and 1.67 s
+with numpy's arrays on huge pages, ies_bake.process); ``idle_before_each_seconds`` records it.
+
 ``imports_seconds`` (the issue's imports budget) is every import of the process beyond a bare
 interpreter's, wherever it ran, split by package in ``imports_by_package``.
 
@@ -122,10 +129,12 @@ def bake_args(scene: Path, out: Path, resolution: int, *extra: str) -> list[str]
 
 
 def _timed_bakes(work: Path, env: dict, scene: Path, resolution: int, repeats: int, tag: str,
-                 *extra: str) -> list[dict]:
+                 *extra: str, idle: float = 0.0) -> list[dict]:
     runs = []
     for i in range(repeats):
         out = work / f"{tag}_{i}"
+        if idle > 0:
+            time.sleep(idle)
         wall, _ = _run(cli_command(*bake_args(scene, out, resolution, *extra)), env, work)
         rep = json.loads((out / "report.json").read_text())
         streamed = rep.get("write_seconds", {}).get("streamed_during_bake", {})
@@ -149,7 +158,7 @@ def bench_process(mode, log) -> dict:
         _run(cli_command(*bake_args(room, work / "warm", mode.process_resolution)), env, work)
         runs, bare = [], []
         for i in range(mode.process_repeats):      # interleaved with the interpreter baseline
-            runs += _timed_bakes(work, env, room, mode.process_resolution, 1, f"run{i}")
+            runs += _timed_bakes(work, env, room, mode.process_resolution, 1, f"run{i}", idle=mode.process_idle_s)
             bare.append(_run([sys.executable, "-c", "pass"], env, work)[0])
         _, proc = _run([sys.executable, "-X", "importtime", "-m", "ies_bake.cli",
                         *bake_args(room, work / "importtime", mode.process_resolution)], env, work)
@@ -183,6 +192,7 @@ def bench_process(mode, log) -> dict:
         "runs": runs,
         "wall_seconds": wall,
         "wall_seconds_repeats": [r["wall_seconds"] for r in runs],
+        "idle_before_each_seconds": mode.process_idle_s,
         "stages": stages,
         # sequential parts of the wall time: lazy imports inside the bake and the write are in
         # those two figures; "imports" counts every import, wherever it ran
@@ -231,5 +241,6 @@ def table_lines(res: dict) -> list[str]:
     p = res["process"]
     top = ", ".join(f"{k} {v:.3f}" for k, v in list(p["imports_by_package"].items())[:6])
     return [f"  room process ({p['scene']['triangles']:,} triangles, {p['scene']['lights']} lights, "
-            f"{p['scene']['resolution']}^2): median of {len(p['runs'])}: {p['wall_seconds']:.3f} s; "
+            f"{p['scene']['resolution']}^2): median of {len(p['runs'])}, {p['idle_before_each_seconds']:g} s idle "
+            f"before each: {p['wall_seconds']:.3f} s; "
             f"imports by package (s, with importtime): {top}"]
