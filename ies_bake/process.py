@@ -19,7 +19,9 @@ Measured on the benchmark room's ``ies-bake bake`` (``benchmarks/run.py --sectio
   for little TLB gain (it streams through its arrays once). Set ``NUMPY_MADVISE_HUGEPAGE=0``
   (numpy's own switch, read when numpy is first imported) unless the user set it. Measured, the
   room's ``ies-bake bake``, three interleaved pairs: 1.68 / 1.68 / 1.38 s -> 1.29 / 1.26 / 1.28 s wall,
-  system time 0.79 -> 0.27 s; the 80k-triangle warm bake in one process 1.47 -> 1.32 s.
+  system time 0.79 -> 0.27 s; medians of 6 with 3 s idle before each process (a user's single
+  run) 1.67 -> 1.23 s, back to back 1.17 -> 1.15 s (the guest had not yet handed the last
+  process's memory back to the host); the 80k-triangle warm bake in one process 1.47 -> 1.32 s.
 * **The process ends without tearing the interpreter down.** Once :func:`ies_bake.cli.main` has
   returned, every output is written, fsynced and renamed into place, and every temporary folder,
   worker pool and cluster is closed; what is left is the interpreter's finalization (freeing every
@@ -29,8 +31,9 @@ Measured on the benchmark room's ``ies-bake bake`` (``benchmarks/run.py --sectio
   Measured, three pairs: 0.07-0.08 s from ``main``'s return to the process's end -> 0.02 s.
 * Not done: keeping freed memory in glibc's heap (``MALLOC_MMAP_THRESHOLD_`` /
   ``MALLOC_TRIM_THRESHOLD_``, which only take effect from the process's start) cuts the page faults
-  by another third, but the room's process went only 1.25 -> 1.19 s (three pairs, within the
-  noise), for 30 MB more resident memory; and with huge pages on it was slower.
+  by another third, but with 3 s idle before each process the room took 1.265-1.452 s against
+  1.268 s plain (medians of 6, three settings), for 30 MB more resident memory; with huge pages on
+  it was slower.
 """
 from __future__ import annotations
 
