@@ -135,3 +135,37 @@ def test_srgb_table_matches_the_transfer_function():
     want = np.rint(255 * np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055))
     diff = np.abs(srgb8(lin).astype(float) - want)
     assert diff.max() <= 1 and (diff > 0).mean() < 1e-4      # off by one only at float32-rounded edges
+
+
+def _tonemap_reference(rgb, cov):
+    """The tone map written straight from its definition, float64 throughout: exposure k puts the
+    99th percentile (np.percentile) of the covered luminance at Reinhard's 0.8, each texel's RGB
+    is scaled by k / (1 + k Y), clipped, and encoded as rint(255 * sRGB); uncovered texels 38."""
+    lin = np.nan_to_num(np.asarray(rgb, np.float64), nan=0.0, posinf=0.0, neginf=0.0).clip(0.0, None)
+    y = lin @ np.array([0.2126, 0.7152, 0.0722])
+    covered = cov > 0
+    p99 = np.percentile(y[covered], 99)
+    k = 4.0 / p99
+    v = np.clip(lin * (k / (1.0 + k * y))[..., None], 0.0, 1.0)
+    srgb = np.where(v <= 0.0031308, 12.92 * v, 1.055 * v ** (1 / 2.4) - 0.055)
+    out = np.rint(255.0 * srgb).astype(np.uint8)
+    out[~covered] = 38
+    return out
+
+
+def test_tonemap_in_chunks_matches_the_definition_across_chunk_boundaries(monkeypatch):
+    """Chunks of 1000 texels over a 61 x 47 map (2,867 texels: two whole chunks and a tail), with
+    non-finite and negative values: within one 8-bit step of the float64 definition everywhere,
+    and the same bits as one chunk holding the whole map."""
+    import ies_bake.outputs.preview as preview
+
+    rng = np.random.default_rng(7)
+    rgb = (rng.random((61, 47, 3)) ** 3 * 800).astype(np.float32)
+    rgb[3, 4, 0], rgb[10, 11, 1], rgb[20, 30, 2] = np.nan, np.inf, -5.0
+    cov = (rng.random((61, 47)) > 0.2).astype(np.float32)
+    whole = tonemap(rgb, cov)
+    monkeypatch.setattr(preview, "_TONEMAP_CHUNK", 1000)
+    chunked = preview.tonemap(rgb, cov)
+    assert np.array_equal(chunked, whole)
+    diff = np.abs(chunked.astype(int) - _tonemap_reference(rgb, cov).astype(int))
+    assert diff.max() <= 1 and (diff == 0).mean() > 0.98

@@ -97,29 +97,53 @@ def percentile(values: np.ndarray, q: float):
     return b - diff * (1 - gamma) if gamma >= 0.5 else a + diff * gamma
 
 
+#: Texels a tone-map chunk holds: its float32 working copy (768 KiB) and temporaries stay in the
+#: core's cache and are the same pages chunk after chunk.
+_TONEMAP_CHUNK = 1 << 16
+
+
 def tonemap(rgb: np.ndarray, coverage: np.ndarray) -> np.ndarray:
     """Tone-map linear RGB lux (H, W, 3) to 8-bit sRGB (H, W, 3) uint8.
 
     Exposure puts the 99th percentile of covered luminance at 0.8 after the Reinhard curve
     L / (1 + L), applied to luminance so hues are kept; uncovered texels are dark grey.
-    Computed in float32 (a 2048^2 map in ~0.3 s).
+    Computed in float32, in two passes of :data:`_TONEMAP_CHUNK` texels: the luminance of every
+    texel (for the percentile), then the curve (a 1024^2 map in ~0.04 s).
     """
-    # Every step works in place on one float32 copy: fresh image-sized temporaries cost a page
-    # fault per 4 KiB, which on the benchmark VMs is more than the arithmetic (the arithmetic and
-    # its order are unchanged, so are the bits).
-    lin = _nonnegative_finite(np.array(rgb, np.float32))
+    # Each chunk's float32 copy is made non-negative and finite, as the whole map's once was, and
+    # every per-texel step works in place on it: the same arithmetic in the same order, so the
+    # same bits, without image-sized temporaries (fresh pages cost more than the arithmetic here;
+    # one whole-image copy took 0.057 s where the chunks take 0.043 s).
+    rgb = np.asarray(rgb)
     covered = np.asarray(coverage) > 0
-    y = luma(lin, np.float32)
-    p99 = float(percentile(y[covered], 99)) if covered.any() else 0.0
+    flat, cov = rgb.reshape(-1, 3), covered.reshape(-1)
+    n = flat.shape[0]
+    step = _TONEMAP_CHUNK
+    work = np.empty((min(n, step), 3), np.float32)
+
+    def chunk(a, b):
+        lin = work[:b - a]
+        lin[...] = flat[a:b]
+        return _nonnegative_finite(lin)
+
+    y = np.empty(n, np.float32)
+    for a in range(0, n, step):
+        b = min(n, a + step)
+        y[a:b] = luma(chunk(a, b), np.float32)
+    p99 = float(percentile(y[cov], 99)) if cov.any() else 0.0
     k = np.float32(_KEY / p99 if p99 > 0 else 1.0)
-    scale = np.multiply(y, k, out=y)                # Reinhard on luminance, per-texel factor:
-    scale += np.float32(1.0)
-    np.divide(k, scale, out=scale)                  # k / (1 + k y)
-    np.multiply(lin, scale[..., None], out=lin)
-    np.clip(lin, 0.0, 1.0, out=lin)
-    out = srgb8(lin)
-    out[~covered] = _UNCOVERED_GREY
-    return out
+    out = np.empty((n, 3), np.uint8)
+    for a in range(0, n, step):
+        b = min(n, a + step)
+        lin = chunk(a, b)
+        scale = np.multiply(y[a:b], k)              # Reinhard on luminance, per-texel factor:
+        scale += np.float32(1.0)
+        np.divide(k, scale, out=scale)              # k / (1 + k y)
+        np.multiply(lin, scale[:, None], out=lin)
+        np.clip(lin, 0.0, 1.0, out=lin)
+        out[a:b] = srgb8(lin)
+    out[~cov] = _UNCOVERED_GREY
+    return out.reshape(rgb.shape)
 
 
 def _png(image, compress_level: int) -> bytes:
@@ -153,11 +177,12 @@ def tonemap_png(rgb, coverage) -> bytes:
     return _png(Image.fromarray(tonemap(rgb, coverage), "RGB"), _TONEMAP_ZLIB)
 
 
-def lux_scale(lux: np.ndarray, covered: np.ndarray) -> tuple[str, float, float]:
+def lux_scale(lux: np.ndarray, covered: np.ndarray, vals: np.ndarray | None = None) -> tuple[str, float, float]:
     """(``"linear"`` or ``"log"``, vmin, vmax) lux of the false-colour map: logarithmic when the
     covered maximum exceeds :data:`_LOG_RANGE` times the 5th percentile of the positive values
-    (then vmin is their 1st percentile, at least 1e-4 x max), else linear from 0."""
-    vals = lux[covered]
+    (then vmin is their 1st percentile, at least 1e-4 x max), else linear from 0. ``vals``:
+    ``lux[covered]`` where the caller has it already."""
+    vals = lux[covered] if vals is None else vals
     hi = float(vals.max()) if vals.size else 0.0
     pos = vals[vals > 0]
     if hi > 0 and pos.size and hi / max(percentile(pos, 5), 1e-30) > _LOG_RANGE:
@@ -197,7 +222,7 @@ def lux_png(name: str, rgb, coverage) -> bytes:
     lux = _illuminance(rgb)
     vals = lux[covered]
     lo, mean, hi = (float(vals.min()), float(vals.mean()), float(vals.max())) if vals.size else (0.0, 0.0, 0.0)
-    scale, vmin, vmax = lux_scale(lux, covered)
+    scale, vmin, vmax = lux_scale(lux, covered, vals)
 
     step = max(1, -(-max(lux.shape) // _LUX_MAX_TEXELS))
     sub, sub_cov = lux[::step, ::step], covered[::step, ::step]
