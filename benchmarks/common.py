@@ -272,7 +272,6 @@ def _read_text(path: str) -> str | None:
         return None
 
 
-
 def cli_command(*args: str) -> list[str]:
     """``ies-bake ARGS``: the console script beside this interpreter when installed, else
     ``python -m ies_bake.cli ARGS``."""

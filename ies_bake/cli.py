@@ -341,7 +341,7 @@ def _cmd_view(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    tune_cli_process()         # one BLAS thread for this process: see ies_bake.process
+    tune_cli_process()         # one BLAS thread, no huge pages for numpy: see ies_bake.process
     parser = build_parser()
     args = parser.parse_args(argv)
     handlers = {"bake": _cmd_bake, "demo": _cmd_demo, "ies": _cmd_ies, "devices": _cmd_devices, "view": _cmd_view}

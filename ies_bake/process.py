@@ -41,22 +41,26 @@ import os
 import sys
 
 
-def single_thread_blas() -> bool:
-    """One OpenBLAS thread unless the user said otherwise; True where it was set here (only
-    possible before numpy's first import)."""
-    if "numpy" in sys.modules or "OPENBLAS_NUM_THREADS" in os.environ or "OMP_NUM_THREADS" in os.environ:
+def _default_before_numpy(name: str, value: str, *also: str) -> bool:
+    """Set the environment variable ``name`` to ``value`` unless the user set it (or one of
+    ``also``, which overrides it) or numpy is already imported (it reads these when it loads);
+    True where it was set here."""
+    if "numpy" in sys.modules or any(k in os.environ for k in (name, *also)):
         return False
-    os.environ["OPENBLAS_NUM_THREADS"] = "1"
+    os.environ[name] = value
     return True
+
+
+def single_thread_blas() -> bool:
+    """One OpenBLAS thread unless the user said otherwise (``OPENBLAS_NUM_THREADS`` or
+    ``OMP_NUM_THREADS``); True where it was set here (only possible before numpy's first import)."""
+    return _default_before_numpy("OPENBLAS_NUM_THREADS", "1", "OMP_NUM_THREADS")
 
 
 def no_numpy_hugepages() -> bool:
     """numpy's arrays on ordinary pages unless the user said otherwise; True where it was set here
     (only possible before numpy's first import)."""
-    if "numpy" in sys.modules or "NUMPY_MADVISE_HUGEPAGE" in os.environ:
-        return False
-    os.environ["NUMPY_MADVISE_HUGEPAGE"] = "0"
-    return True
+    return _default_before_numpy("NUMPY_MADVISE_HUGEPAGE", "0")
 
 
 def exit_now(code: int) -> None:

@@ -234,6 +234,7 @@ def bench_shadow(mode: Mode, threads: int) -> tuple[dict, dict, dict]:
     }
     totals = [r["seconds"]["total"] for r in reports]
     total = median(totals)
+    total_cpu = median(r["cpu_seconds"]["total"] for r in reports)
     ref_totals = [r["seconds"]["total"] for r in reference]
     end_to_end = {
         "scene": scene_info,
@@ -249,9 +250,8 @@ def bench_shadow(mode: Mode, threads: int) -> tuple[dict, dict, dict]:
         "samples_per_second": warm["samples"] / total,
         "end_to_end_vs_embree_ratio": (warm["pairs"] / total) / raw_rate,
         "end_to_end_vs_embree_ratio_repeats": [(warm["pairs"] / t) / (rays / w) for t, (w, _) in zip(totals, occ)],
-        "seconds_total_cpu": median(r["cpu_seconds"]["total"] for r in reports),
-        "end_to_end_vs_embree_cpu_ratio": (warm["pairs"] / median(r["cpu_seconds"]["total"] for r in reports))
-                                          / (rays / raw_cpu),
+        "seconds_total_cpu": total_cpu,
+        "end_to_end_vs_embree_cpu_ratio": (warm["pairs"] / total_cpu) / (rays / raw_cpu),
         "rays_saved_by_exact_culling": warm["rays_saved_by_exact_culling"],
         "inside_samples_skipped": warm["inside_samples_skipped"],
         "exact_cull_seconds": stages.get("exact_cull", 0.0),

@@ -12,7 +12,6 @@ from .limits import RAY_BATCH
 from .runner import Runner
 
 
-
 class OpenCLBounce:
     """Gathers on one OpenCL device. sobol : (K/2, 2) uint32 net; lk = log2 K."""
 
