@@ -47,6 +47,10 @@ CHILD = "import sys, runpy; sys.path.pop(0); runpy.run_module('ies_bake.cli', ru
 PROBE = "import sys; sys.path.pop(0); import ies_bake; print(ies_bake.__file__)"
 
 
+#: The longest --gap: a free page report comes ~2 s after memory is freed, so minutes are plenty.
+MAX_GAP_S = 600.0
+
+
 class CommandFailed(Exception):
     """The timed command exited non-zero (its last stderr line says why)."""
 
@@ -115,12 +119,15 @@ def main(argv: list[str] | None = None) -> int:
                         "reporting hand the last process's memory back first, as before a user's single run")
     p.add_argument("--json", type=Path, help="write every repeat here")
     opts = p.parse_args(argv[:cut])
+    if not 0.0 <= opts.gap <= MAX_GAP_S:          # NaN fails both comparisons
+        print(f"ab.py: --gap must be between 0 and {MAX_GAP_S:g} seconds, got {opts.gap!r}", file=sys.stderr)
+        return 2
     for side in (opts.base, opts.head):
         if not (side / "ies_bake" / "__init__.py").is_file():
             print(f"ab.py: {side} is not an ies_bake checkout (no ies_bake/__init__.py)", file=sys.stderr)
             return 2
     try:
-        res = ab(opts.base.resolve(), opts.head.resolve(), argv[cut + 1:], max(1, opts.n), max(0.0, opts.gap))
+        res = ab(opts.base.resolve(), opts.head.resolve(), argv[cut + 1:], max(1, opts.n), opts.gap)
     except CommandFailed as e:
         print(f"ab.py: {e}", file=sys.stderr)
         return 2

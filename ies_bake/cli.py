@@ -341,7 +341,11 @@ def _cmd_view(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    tune_cli_process()         # one BLAS thread, no huge pages for numpy: see ies_bake.process
+    try:
+        tune_cli_process()     # one BLAS thread, no huge pages for numpy: see ies_bake.process
+    except IesBakeError as exc:    # a value of the user's environment numpy could not read
+        print(f"ies-bake: error: {exc}", file=sys.stderr)
+        return 2
     parser = build_parser()
     args = parser.parse_args(argv)
     handlers = {"bake": _cmd_bake, "demo": _cmd_demo, "ies": _cmd_ies, "devices": _cmd_devices, "view": _cmd_view}

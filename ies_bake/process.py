@@ -59,7 +59,17 @@ def single_thread_blas() -> bool:
 
 def no_numpy_hugepages() -> bool:
     """numpy's arrays on ordinary pages unless the user said otherwise; True where it was set here
-    (only possible before numpy's first import)."""
+    (only possible before numpy's first import). A value of the user's that numpy cannot read (it
+    takes an integer, and fails to import otherwise) is a BakeError naming the variable."""
+    value = os.environ.get("NUMPY_MADVISE_HUGEPAGE")
+    if value is not None:
+        try:
+            int(value)
+        except ValueError:
+            from .errors import BakeError
+
+            raise BakeError(None, "NUMPY_MADVISE_HUGEPAGE", f"must be an integer, numpy's huge-page switch "
+                            f"(0 off, 1 on), got {value!r}") from None
     return _default_before_numpy("NUMPY_MADVISE_HUGEPAGE", "0")
 
 

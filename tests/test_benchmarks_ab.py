@@ -87,3 +87,11 @@ def test_a_side_whose_package_is_shadowed_is_refused(tmp_path, monkeypatch):
     import pytest
     with pytest.raises(ab.CommandFailed, match="imports ies_bake from /elsewhere"):
         ab.check_side(fake)
+
+
+def test_a_gap_that_is_not_a_sane_number_of_seconds_is_one_line_and_exit_2(capsys):
+    ab = _ab()
+    for bad in ("nan", "inf", "-1", "1e300", str(ab.MAX_GAP_S + 1)):
+        assert ab.main(["--base", str(REPO), "-n", "1", "--gap", bad, "--", "--version"]) == 2, bad
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("ab.py: --gap must be between 0 and"), (bad, err)

@@ -121,3 +121,15 @@ def test_the_cli_module_exits_with_mains_code(tmp_path):
     assert "Traceback" not in out.stderr
     out = subprocess.run([sys.executable, "-m", "ies_bake.cli", "devices"], capture_output=True, text=True)
     assert out.returncode == 0 and out.stdout.rstrip().endswith("numpy (reference twin, always available)")
+
+
+def test_a_huge_page_value_numpy_cannot_read_is_one_line_and_exit_2(tmp_path):
+    # numpy would fail to import on it; the CLI names the variable instead, before any work
+    env = {k: v for k, v in os.environ.items() if k != "NUMPY_MADVISE_HUGEPAGE"}
+    env["NUMPY_MADVISE_HUGEPAGE"] = "abc"
+    out = subprocess.run([sys.executable, "-m", "ies_bake.cli", "bake", str(tmp_path / "x.gltf"),
+                          "-o", str(tmp_path / "out")], env=env, capture_output=True, text=True)
+    assert out.returncode == 2
+    assert out.stderr.strip() == ("ies-bake: error: NUMPY_MADVISE_HUGEPAGE: must be an integer, numpy's "
+                                  "huge-page switch (0 off, 1 on), got 'abc'")
+    assert not (tmp_path / "out").exists()
