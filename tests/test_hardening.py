@@ -518,6 +518,44 @@ def test_xatlas_runs_under_a_time_bound():
     assert np.array_equal(pos[parts[0].vmapping[parts[0].triangles]], pos[tri])
 
 
+def _crashing_child(counter, crashes: int) -> list[str]:
+    """An xatlas child that kills itself with SIGSEGV in its first ``crashes`` runs (counted in a file)."""
+    code = (f"import os, signal, sys; p = {str(counter)!r}; n = int(open(p).read()) if os.path.exists(p) else 0\n"
+            f"open(p, 'w').write(str(n + 1))\n"
+            f"if n < {crashes}: os.kill(os.getpid(), signal.SIGSEGV)\n"
+            "from ies_bake.scene.uvgen import child_main; child_main()")
+    return [sys.executable, "-c", code]
+
+
+def test_xatlas_child_killed_by_a_signal_is_run_again(tmp_path, monkeypatch):
+    # xatlas's worker threads occasionally crash a run on 2-core machines; a rerun charts the mesh
+    pos = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], np.float32)
+    tri = np.array([[0, 1, 2], [1, 3, 2]], np.uint32)
+    want = uvgen._run_xatlas([(pos, tri)], 256, 2)
+    counter = tmp_path / "runs"
+    monkeypatch.setattr(uvgen, "_child_command", lambda: _crashing_child(counter, uvgen.XATLAS_ATTEMPTS - 1))
+    got = uvgen._run_xatlas([(pos, tri)], 256, 2)
+    assert int(counter.read_text()) == uvgen.XATLAS_ATTEMPTS
+    for a, b in zip(got, want):
+        np.testing.assert_array_equal(a.uvs, b.uvs)
+        np.testing.assert_array_equal(a.triangles, b.triangles)
+    counter.unlink()
+    monkeypatch.setattr(uvgen, "_child_command", lambda: _crashing_child(counter, uvgen.XATLAS_ATTEMPTS))
+    with pytest.raises(uvgen.UVGenerationError, match=f"killed by SIGSEGV in each of {uvgen.XATLAS_ATTEMPTS} runs"):
+        uvgen._run_xatlas([(pos, tri)], 256, 2)
+    assert int(counter.read_text()) == uvgen.XATLAS_ATTEMPTS      # no run beyond the bound
+
+
+def test_xatlas_child_failure_is_not_run_again(tmp_path, monkeypatch):
+    counter = tmp_path / "runs"
+    code = (f"p = {str(counter)!r}; import os; n = int(open(p).read()) if os.path.exists(p) else 0\n"
+            "open(p, 'w').write(str(n + 1)); import sys; sys.stderr.write('ValueError: bad mesh'); sys.exit(1)")
+    monkeypatch.setattr(uvgen, "_child_command", lambda: [sys.executable, "-c", code])
+    with pytest.raises(uvgen.UVGenerationError, match="^ValueError: bad mesh$"):
+        uvgen._run_xatlas([(np.eye(3, dtype=np.float32), np.array([[0, 1, 2]], np.uint32))], 256, 2)
+    assert counter.read_text() == "1"       # an error xatlas reports is a property of the input
+
+
 def test_streamed_lightmaps_are_written_as_baked_and_not_kept(tmp_path):
     from ies_bake.outputs.exr import read_exr
     from ies_bake.outputs.write import LightmapWriter

@@ -178,21 +178,60 @@ def child_main() -> None:
     sys.stdout.buffer.write(_pack_arrays(out))
 
 
+#: Runs of the xatlas child per mesh when it dies by a signal. xatlas charts on its own worker
+#: threads, and on 2-core machines a run occasionally crashes (SIGSEGV) on input that charts fine
+#: the next time (seen in CI on a 12-triangle box; upstream reports the same on 2-vCPU runners).
+#: Its output does not depend on thread timing, so a rerun gives the same atlas.
+XATLAS_ATTEMPTS = 3
+
+
+def _child_command() -> list[str]:
+    return [sys.executable, "-c", "from ies_bake.scene.uvgen import child_main; child_main()"]
+
+
+def _signal_name(code: int) -> str:
+    import signal
+
+    try:
+        return signal.Signals(-code).name
+    except ValueError:
+        return f"signal {-code}"
+
+
 def _run_xatlas(primitives, resolution: int, padding: int, timeout: float | None = None) -> list[ChartedPrimitive]:
     """xatlas in a child interpreter that is killed after ``timeout`` seconds (default
     :data:`XATLAS_TIMEOUT`): on some inputs xatlas fails an internal assertion and then loops
     forever while its memory grows, which no thread of this process could stop. A plain
-    subprocess (not multiprocessing), so the caller's ``__main__`` is never re-imported."""
-    import subprocess
-
+    subprocess (not multiprocessing), so the caller's ``__main__`` is never re-imported. A child
+    killed by a signal is run again, :data:`XATLAS_ATTEMPTS` times in all."""
     timeout = XATLAS_TIMEOUT if timeout is None else float(timeout)
     payload = {"count": np.array(len(primitives)), "resolution": np.array(resolution), "padding": np.array(padding)}
     for i, (pos, tri) in enumerate(primitives):
         payload[f"pos{i}"], payload[f"tri{i}"] = pos, tri
-    cmd = [sys.executable, "-c", "from ies_bake.scene.uvgen import child_main; child_main()"]
-    with subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE) as proc:
+    data = _pack_arrays(payload)
+    for attempt in range(1, XATLAS_ATTEMPTS + 1):
+        code, out, err = _run_child(data, timeout)
+        if code >= 0 or attempt == XATLAS_ATTEMPTS:
+            break
+    if code != 0:
+        reason = err.decode("utf-8", "replace").strip().splitlines()
+        if code < 0:
+            raise UVGenerationError(f"the xatlas process was killed by {_signal_name(code)} "
+                                    f"in each of {XATLAS_ATTEMPTS} runs")
+        raise UVGenerationError(reason[-1] if reason else f"the xatlas process ended with exit status {code}")
+    with np.load(io.BytesIO(out), allow_pickle=False) as z:
+        return [ChartedPrimitive(z[f"vmapping{i}"].astype(np.uint32), z[f"triangles{i}"].astype(np.uint32),
+                                 z[f"uvs{i}"].astype(np.float32)) for i in range(int(z["count"]))]
+
+
+def _run_child(data: bytes, timeout: float) -> tuple[int, bytes, bytes]:
+    """One xatlas child: (exit status, negative for a signal; stdout; stderr)."""
+    import subprocess
+
+    with subprocess.Popen(_child_command(), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE) as proc:
         try:
-            out, err = proc.communicate(_pack_arrays(payload), timeout=timeout)
+            out, err = proc.communicate(data, timeout=timeout)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.communicate()
@@ -201,13 +240,7 @@ def _run_xatlas(primitives, resolution: int, padding: int, timeout: float | None
         except BaseException:  # Ctrl-C: never leave the child spinning
             proc.kill()
             raise
-    if proc.returncode != 0:
-        reason = err.decode("utf-8", "replace").strip().splitlines()
-        raise UVGenerationError(reason[-1] if reason else f"the xatlas process ended with exit status "
-                                                          f"{proc.returncode}")
-    with np.load(io.BytesIO(out), allow_pickle=False) as z:
-        return [ChartedPrimitive(z[f"vmapping{i}"].astype(np.uint32), z[f"triangles{i}"].astype(np.uint32),
-                                 z[f"uvs{i}"].astype(np.float32)) for i in range(int(z["count"]))]
+    return proc.returncode, out, err
 
 
 def check_geometry(primitives) -> None:
