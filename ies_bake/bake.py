@@ -245,6 +245,16 @@ def _handed_on(run: TileRun, result: InstanceResult) -> InstanceResult:
     return run.on_lightmap(result, run.light_info)
 
 
+def _cull_pool(vis):
+    """The thread pool for the exact-culling tests, or None to run them on this thread. The
+    tests are numpy passes over small arrays, mostly under the GIL; with fewer than 4 tracing
+    threads the helper thread's texel areas hold the other core, so a second culling thread only
+    contends: on 2 cores, serial took exact_cull 0.18 -> 0.13 s on the 1024^2 room, 0.50 -> 0.41 s at
+    2048^2, 0.154 -> 0.120 s on the 80k room (in-process A/B, medians of 6). The decisions are the
+    same either way (each light and normal is tested on its own)."""
+    return vis.parallel if vis.threads >= 4 else None
+
+
 def _bake_tile(run: TileRun, tex, a: int, b: int, starts: np.ndarray, lm: Lightmap) -> None:
     """Samples [a, b) of a band (whole texels, whose first samples are at a + ``starts``): inside
     test, contribution, cull, shadows, accumulation into the lightmap ``lm``."""
@@ -266,7 +276,7 @@ def _bake_tile(run: TileRun, tex, a: int, b: int, starts: np.ndarray, lm: Lightm
         skip = None
         if blocks is not None:
             with stages("exact_cull"):
-                skip = run.culler.inside_skip(blocks, settings.inside_rays, vis.parallel)[blocks.of]
+                skip = run.culler.inside_skip(blocks, settings.inside_rays, _cull_pool(vis))[blocks.of]
             totals["inside_samples_skipped"] += int(skip.sum())
         with stages("inside"):
             before = vis.rays_traced
@@ -280,7 +290,7 @@ def _bake_tile(run: TileRun, tex, a: int, b: int, starts: np.ndarray, lm: Lightm
     exact = None
     if blocks is not None and settings.shadows:
         with stages("exact_cull"):
-            exact = (blocks.of, run.culler.clear_pairs(blocks, backend.pack.position, vis.parallel))
+            exact = (blocks.of, run.culler.clear_pairs(blocks, backend.pack.position, _cull_pool(vis)))
     with stages("cull"):
         # rays per block of pairs, running total: zero pairs, and pairs proven unoccluded, get none
         ends = backend.cull(exact)
