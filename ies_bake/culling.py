@@ -286,21 +286,26 @@ class ExactCuller:
                 if q.size:
                     qb = gb[q]
                     qu, qw = (qb + 1) % 3, (qb + 2) % 3
-                    qlo, qhi = lo[bi[q]], hi[bi[q]]
-                    t_num = c[q] - x[qb]
+                    qi = bi[q]
+                    xb_q, xu, xw = x[qb], x[qu], x[qw]
+                    t_num = c[q] - xb_q
+                    # the 8 corners of the origin box: the crossing's u depends on the corner's b
+                    # and u coordinates only (w likewise), so 4 values each cover the 8 (each
+                    # computed as for its corners, the same operations on the same numbers)
+                    ts = [t_num / (bound[qi, qb] - xb_q) for bound in (lo, hi)]
+                    plo_u = phi_u = plo_w = phi_w = None
+                    for t in ts:
+                        for bound in (lo, hi):
+                            pu = xu + t * (bound[qi, qu] - xu)
+                            pw = xw + t * (bound[qi, qw] - xw)
+                            if plo_u is None:
+                                plo_u, phi_u, plo_w, phi_w = pu, pu.copy(), pw, pw.copy()
+                            else:
+                                np.minimum(plo_u, pu, out=plo_u)
+                                np.maximum(phi_u, pu, out=phi_u)
+                                np.minimum(plo_w, pw, out=plo_w)
+                                np.maximum(phi_w, pw, out=phi_w)
                     rq = np.arange(q.size)
-                    plo_u = np.full(q.size, np.inf)
-                    phi_u = np.full(q.size, -np.inf)
-                    plo_w, phi_w = plo_u.copy(), phi_u.copy()
-                    for corner in range(8):
-                        qc = np.where([(corner >> d) & 1 for d in range(3)], qhi, qlo)
-                        t = t_num / (qc[rq, qb] - x[qb])
-                        pu = x[qu] + t * (qc[rq, qu] - x[qu])
-                        pw = x[qw] + t * (qc[rq, qw] - x[qw])
-                        np.minimum(plo_u, pu, out=plo_u)
-                        np.maximum(phi_u, pu, out=phi_u)
-                        np.minimum(plo_w, pw, out=plo_w)
-                        np.maximum(phi_w, pw, out=phi_w)
                     g_lo, g_hi = self.g_lo[gj[q]], self.g_hi[gj[q]]
                     missed = ((phi_u < g_lo[rq, qu] - mg) | (plo_u > g_hi[rq, qu] + mg)
                               | (phi_w < g_lo[rq, qw] - mg) | (plo_w > g_hi[rq, qw] + mg))
