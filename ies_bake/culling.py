@@ -371,11 +371,13 @@ class ExactCuller:
         (exactly as the kernel builds it) can end on a back face."""
         m = lo.shape[0]
         clear = np.ones(m, bool)
-        if self.groups:
-            b = self.g_axis
-            c = self.g_c[None, :]
+        # only groups that d sees from behind can collect a back-face vote (for the others the
+        # test below would pass anyway): the (m, G) passes run over those alone
+        toward = np.flatnonzero(self.g_sign * d[self.g_axis] > 0) if self.groups else np.zeros(0, np.int64)
+        if toward.size:
+            b = self.g_axis[toward]
+            c = self.g_c[toward][None, :]
             db = d[b][None, :]
-            toward_front = self.g_sign[None, :] * db > 0             # a back-face vote is possible
             lob, hib = lo[:, b], hi[:, b]
             strict_lo = (b == a)[None, :] & up
             strict_hi = (b == a)[None, :] & (not up)
@@ -388,6 +390,7 @@ class ExactCuller:
             t0 = np.maximum(np.minimum(ta, tb), 0.0)
             t1 = np.maximum(np.maximum(ta, tb), 0.0)
             missed = np.zeros_like(away)
+            g_lo, g_hi = self.g_lo[toward], self.g_hi[toward]
             for u in range(3):
                 if not (b != u).any():
                     continue
@@ -396,9 +399,9 @@ class ExactCuller:
                     lo_u = lo[:, u:u + 1] + np.minimum(t0 * du, t1 * du)
                     hi_u = hi[:, u:u + 1] + np.maximum(t0 * du, t1 * du)
                     margin = self.margin + 1e-6 * t1
-                    gap = (hi_u < self.g_lo[None, :, u] - margin) | (lo_u > self.g_hi[None, :, u] + margin)
+                    gap = (hi_u < g_lo[None, :, u] - margin) | (lo_u > g_hi[None, :, u] + margin)
                 missed |= gap & (b != u)[None, :]
-            clear &= (~toward_front | away | missed).all(axis=1)
+            clear &= (away | missed).all(axis=1)
         if self.clusters and clear.any():
             s = np.flatnonzero(clear)
             # dot(d, n) over the cluster's normal ranges: can any face be seen from behind?
