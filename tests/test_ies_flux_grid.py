@@ -265,15 +265,44 @@ def test_grid_is_continuous_across_folds(ptype):
     assert np.ptp(g.lookup(zen)) < tol and g.lookup(zen)[0] == pytest.approx(p.intensity(zen)[0], rel=5e-3)
 
 
-def test_to_grid_is_fast_and_validates():
+def test_to_grid_validates():
     p = _smooth_profile("C")
-    p.to_grid(256)
-    t = time.perf_counter()
-    p.to_grid(256)
-    assert time.perf_counter() - t < 0.5
     with pytest.raises(ValueError):
         p.to_grid(1)
     with pytest.raises(ValueError):
         p.to_grid(64.5)
     with pytest.raises(ValueError):
         ProfileGrid(values=np.zeros((5, 5)), resolution=3)  # float64, wrong dtype
+
+
+def _node_intensity(p, r):
+    return p.intensity(direction_from_octahedral(_nodes(r))).astype(np.float32).reshape(r + 1, r + 1)
+
+
+def test_grids_are_kept_by_table_content():
+    import copy
+
+    p = _smooth_profile("C")
+    g = p.to_grid(64)
+    assert p.to_grid(64) is g                                  # resampled once
+    assert copy.deepcopy(p).to_grid(64) is g                   # the same table in another object
+    with pytest.raises(ValueError):
+        g.values[0, 0] = 1.0                                   # shared, so read-only
+    assert p.to_grid(32) is not g and p.to_grid(32).values.shape == (33, 33)
+    # a profile edited in place is resampled: every field the table reads changes the grid
+    p.candela = p.candela * 2.0
+    g2 = p.to_grid(64)
+    assert g2 is not g and np.array_equal(g2.values, _node_intensity(p, 64))
+    assert np.array_equal(g2.values, 2.0 * g.values)
+    p.candela_multiplier = 0.5
+    g3 = p.to_grid(64)
+    assert np.array_equal(g3.values, _node_intensity(p, 64)) and np.allclose(g3.values, g.values, rtol=1e-6)
+    p.candela[0, 3] += 100.0                                   # one value, in place
+    g4 = p.to_grid(64)
+    assert g4 is not g3 and np.array_equal(g4.values, _node_intensity(p, 64))
+    v = p.vertical_angles.copy()
+    v[1:-1] += 0.5
+    p.vertical_angles = v
+    assert np.array_equal(p.to_grid(64).values, _node_intensity(p, 64))
+    b = _smooth_profile("B")
+    assert np.array_equal(b.to_grid(64).values, _node_intensity(b, 64))

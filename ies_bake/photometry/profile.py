@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import hashlib
 
 import numpy as np
 
@@ -157,13 +158,24 @@ class IESProfile:
 
     def to_grid(self, resolution: int = 256) -> "ProfileGrid":
         """Resample to the kernel-ready octahedral :class:`ProfileGrid`: the intensity at the
-        (R+1) x (R+1) nodes of an R x R cell grid (R even, so nodes lie on the axis planes)."""
+        (R+1) x (R+1) nodes of an R x R cell grid (R even, so nodes lie on the axis planes).
+        Its values are read-only: the grid is kept for later calls on a profile with the same
+        table (type, angles, candela, scale), so repeated bakes in one process resample once."""
         r = int(resolution)
         if r != resolution or not 2 <= r <= 8192 or r % 2:
             raise ValueError(f"grid resolution must be an even integer in [2, 8192], got {resolution!r}")
+        key = _grid_key(self, r)
+        hit = _GRIDS.get(key)
+        if hit is not None:
+            return hit
         vert, horiz = grid_angles(r, self.photometric_type)
         values = unfolded_table(self).evaluate(vert, horiz).reshape(r + 1, r + 1).astype(np.float32)
-        return ProfileGrid(values=values, resolution=r)
+        values.flags.writeable = False          # shared by every later bake of the same table
+        grid = ProfileGrid(values=values, resolution=r)
+        if len(_GRIDS) >= _GRIDS_MAX:
+            _GRIDS.pop(next(iter(_GRIDS)), None)
+        _GRIDS[key] = grid
+        return grid
 
     def validate(self) -> None:
         """Check the in-memory fields are a profile this module can evaluate and write.
@@ -173,6 +185,25 @@ class IESProfile:
         check_profile(self)
 
 
+
+
+#: ProfileGrids by the content of the table they resample (see :func:`_grid_key`); a grid of the
+#: default resolution is 264 KB, so the memo holds at most ~8 MB of them.
+_GRIDS: dict[bytes, ProfileGrid] = {}
+_GRIDS_MAX = 32
+
+
+def _grid_key(p: "IESProfile", r: int) -> bytes:
+    """A digest of everything :func:`unfolded_table` and :func:`grid_angles` read: the type, the
+    two angle arrays and the candela table (as float64 bytes, with their shapes), the scale and
+    the resolution. A profile edited in place gets a new key, so it is resampled again."""
+    h = hashlib.blake2b(digest_size=20)
+    h.update(f"{p.photometric_type}|{r}|{float(p.scale)!r}|".encode())
+    for a in (p.vertical_angles, p.horizontal_angles, p.candela):
+        a = np.ascontiguousarray(a, dtype="<f8")
+        h.update(repr(a.shape).encode())
+        h.update(a.tobytes())
+    return h.digest()
 
 
 def make_profile(vertical_angles, horizontal_angles, candela, *, photometric_type: str = "C",
