@@ -590,3 +590,47 @@ def test_streamed_lightmaps_are_written_as_baked_and_not_kept(tmp_path):
     # kept: ten dilated (256, 256, 3) + coverage (256, 256) float32 maps = 10 x 1 MiB; streamed: one
     # at a time, plus the EXR writer's contiguous channel copies (1 MiB) while it is written
     assert peaks["keep"] - peaks["stream"] > 4 * (1 << 20), peaks
+
+
+def _one_baked_quad():
+    q = instance(unit_uv_quad("q", (0, 0, 0), (1, 0, 0), (0, 1, 0)), name="q", node=0)
+    s = make_scene([q], [light(isotropic_profile(100.0), (0.3, 0.6, 1.0))])
+    st = BakeSettings(resolution=64, samples=1, device="numpy", shadows=False, inside_rays=0)
+    return bake(s, st), st
+
+
+def test_streamed_previews_made_side_by_side_are_the_previews(tmp_path):
+    from ies_bake.outputs import write as w
+    from ies_bake.outputs.preview import lux_png, tonemap_png
+
+    res, st = _one_baked_quad()
+    r = res.instances[0]
+    info = {"lights": [], "uv_set": 1}
+    for split in (False, True):
+        (tmp_path / str(split)).mkdir()
+        w._write_instance(tmp_path / str(split), ("q.exr", "q.png", "q.lux.png"), r, st, info, split_previews=split)
+        assert (tmp_path / str(split) / "q.png").read_bytes() == tonemap_png(r.irradiance, r.coverage)
+        assert (tmp_path / str(split) / "q.lux.png").read_bytes() == lux_png("q", r.irradiance, r.coverage)
+    # the streamed writer splits them: the CLI's files are those same bytes
+    with w.LightmapWriter(tmp_path / "out", st) as writer:
+        writer(r, info)
+        assert (writer.spill / "q.png").read_bytes() == (tmp_path / "True" / "q.png").read_bytes()
+        assert (writer.spill / "q.lux.png").read_bytes() == (tmp_path / "True" / "q.lux.png").read_bytes()
+
+
+@pytest.mark.parametrize("failing", ["tonemap_png", "lux_png"])
+def test_a_failing_preview_on_either_thread_is_raised_and_nothing_half_written(tmp_path, monkeypatch, failing):
+    from ies_bake.outputs import write as w
+
+    res, st = _one_baked_quad()
+
+    def boom(*a, **k):
+        raise MemoryError(f"{failing} ran out of memory")
+
+    monkeypatch.setattr(w, failing, boom)
+    with w.LightmapWriter(tmp_path / "out", st) as writer:
+        with pytest.raises(MemoryError, match=failing):
+            writer(res.instances[0], {"lights": [], "uv_set": 1})
+        assert not (writer.spill / "q.png").exists() and not (writer.spill / "q.lux.png").exists()
+        assert writer.written == []
+    assert not any(t.name == "ies_bake-preview" for t in threading.enumerate())    # joined, not left running

@@ -26,6 +26,7 @@ import os
 from pathlib import Path
 import shutil
 import tempfile
+import threading
 import time
 from typing import TYPE_CHECKING, Mapping
 
@@ -72,10 +73,13 @@ def plan_names(instance_names, taken=()) -> list[tuple[str, str, str]]:
     return plan
 
 
-def _write_instance(folder: Path, names: tuple[str, str, str], r, settings, info: dict) -> tuple[float, float]:
+def _write_instance(folder: Path, names: tuple[str, str, str], r, settings, info: dict,
+                    split_previews: bool = False) -> tuple[float, float]:
     """Write instance result ``r``'s EXR and (with ``settings.previews``) its two PNGs into
     ``folder`` under ``names`` (exr, png, lux png); ``info``: ``lights`` and ``uv_set`` for the EXR
-    header. Returns the seconds spent on the EXR and on the previews."""
+    header; ``split_previews``: make the false-colour PNG on a thread of its own while this one
+    makes the tone-mapped PNG (for a caller with an idle core). Returns the seconds spent on the
+    EXR and on the previews."""
     exr, png, lux = names
     t = time.perf_counter()
     write_exr(folder / exr, r.irradiance, r.coverage, half=settings.half, layers=r.layers, attributes={
@@ -88,15 +92,41 @@ def _write_instance(folder: Path, names: tuple[str, str, str], r, settings, info
         "lights": info["lights"],
     })
     te = time.perf_counter()
-    # The previews follow the EXR on this thread. Making them on two threads beside it was
-    # measured three times (whole room processes, A/B, medians of 10): no faster on 2 cores, ~0.2 s
-    # more CPU in one of the runs (three sets of image-sized temporaries at once). OpenEXR's own
-    # threads already compress the EXR on every core; the last try, with numpy off huge pages
-    # (ies_bake.process): wall 0.973x back to back, 1.026x (CPU 1.083x) with 3 s between processes.
+    # The previews follow the EXR: OpenEXR's own threads already compress it on every core, and
+    # making the previews beside it was no faster (three A/Bs of whole room processes). After
+    # it, the two previews are independent and each runs on one core (numpy's passes and zlib
+    # release the GIL): together they took 0.076 s instead of 0.113 s for the room's map.
     if settings.previews:
-        atomic.write_bytes(folder / png, tonemap_png(r.irradiance, r.coverage))
-        atomic.write_bytes(folder / lux, lux_png(r.name, r.irradiance, r.coverage))
+        if split_previews:
+            tone, false_colour = _both(lambda: tonemap_png(r.irradiance, r.coverage),
+                                       lambda: lux_png(r.name, r.irradiance, r.coverage))
+        else:
+            tone, false_colour = tonemap_png(r.irradiance, r.coverage), lux_png(r.name, r.irradiance, r.coverage)
+        atomic.write_bytes(folder / png, tone)
+        atomic.write_bytes(folder / lux, false_colour)
     return te - t, time.perf_counter() - te
+
+
+def _both(here, there):
+    """(here(), there()), with ``there`` on a new thread while ``here`` runs on this one; the first
+    error (this thread's, then the other's) is raised once both have finished."""
+    box: dict = {}
+
+    def job():
+        try:
+            box["value"] = there()
+        except BaseException as e:      # handed to the caller below
+            box["error"] = e
+
+    worker = threading.Thread(target=job, name="ies_bake-preview", daemon=True)
+    worker.start()
+    try:
+        value = here()
+    finally:
+        worker.join()
+    if "error" in box:
+        raise box["error"]
+    return value, box["value"]
 
 
 class LightmapWriter:
@@ -135,7 +165,8 @@ class LightmapWriter:
         names = (f"{r.name}.exr", f"{r.name}.png", f"{r.name}.lux.png")
         _exr_threads(self.settings.threads or os.cpu_count() or 1)     # as write_outputs does
         try:
-            te, tp = _write_instance(self.spill, names, r, self.settings, info)
+            # one lightmap at a time, on the bake's thread: a core is free for the previews
+            te, tp = _write_instance(self.spill, names, r, self.settings, info, split_previews=True)
         except OSError as e:      # name the file the user will look for, not the spill folder's
             where = str(e.filename or "").replace(str(self.spill), str(self.out)) or str(self.out / names[0])
             raise OSError(e.errno, e.strerror or str(e), where) from None
@@ -210,7 +241,8 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None,
             r = result.instances[i]
             if streamed is not None and streamed.take(r.name, plan[i], stage):
                 return 0.0, 0.0
-            return _write_instance(stage, plan[i], r, settings, info)
+            # split the previews only while the pool leaves a core idle
+            return _write_instance(stage, plan[i], r, settings, info, split_previews=len(plan) < workers)
 
         workers = settings.threads or os.cpu_count() or 1
         _exr_threads(workers)
