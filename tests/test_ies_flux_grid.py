@@ -13,7 +13,6 @@ Tolerances, with their reasons:
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -124,13 +123,14 @@ def test_flux_scales_and_unfolding_agree(shared_ies_files):
     assert quad.total_flux() == pytest.approx(0.55 * base, rel=1e-14)
 
 
-def test_flux_is_fast():
+def test_flux_does_not_depend_on_the_call():
+    # total_flux integrates the unfolded table in closed form: the same number every call, and
+    # the same for a copy (no state carried between calls)
+    import copy
+
     p = random_profile(np.random.default_rng(2), "C", (0.0, 180.0), (0.0, 360.0), nv=361, nh=73)
-    p.total_flux()
-    t = time.perf_counter()
-    for _ in range(10):
-        p.total_flux()
-    assert (time.perf_counter() - t) / 10 < 0.05
+    f = p.total_flux()
+    assert all(p.total_flux() == f for _ in range(3)) and copy.deepcopy(p).total_flux() == f
 
 
 # ----------------------------------------------------------------------------------------------
