@@ -306,3 +306,35 @@ def test_grids_are_kept_by_table_content():
     assert np.array_equal(p.to_grid(64).values, _node_intensity(p, 64))
     b = _smooth_profile("B")
     assert np.array_equal(b.to_grid(64).values, _node_intensity(b, 64))
+
+
+def test_grid_memo_is_bounded_and_safe_across_threads(monkeypatch):
+    import threading
+
+    from ies_bake.photometry import profile as profile_module
+
+    monkeypatch.setattr(profile_module, "_GRIDS", {})
+    monkeypatch.setattr(profile_module, "_GRIDS_MAX", 3)
+    base = _smooth_profile("C")
+    profiles = []
+    for k in range(12):
+        p = make_profile(base.vertical_angles, base.horizontal_angles, base.candela * (1.0 + k))
+        profiles.append(p)
+    errors = []
+
+    def work(offset):
+        try:
+            for i in range(40):
+                p = profiles[(i + offset) % len(profiles)]
+                g = p.to_grid(16)
+                assert np.array_equal(g.values, _node_intensity(p, 16))
+        except BaseException as e:   # reported below, on the test's thread
+            errors.append(e)
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors, errors
+    assert len(profile_module._GRIDS) <= 3

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import hashlib
+import threading
 
 import numpy as np
 
@@ -172,9 +173,10 @@ class IESProfile:
         values = unfolded_table(self).evaluate(vert, horiz).reshape(r + 1, r + 1).astype(np.float32)
         values.flags.writeable = False          # shared by every later bake of the same table
         grid = ProfileGrid(values=values, resolution=r)
-        if len(_GRIDS) >= _GRIDS_MAX:
-            _GRIDS.pop(next(iter(_GRIDS)), None)
-        _GRIDS[key] = grid
+        with _GRIDS_LOCK:       # bakes on several threads (a Dask worker's) share the memo
+            while len(_GRIDS) >= _GRIDS_MAX:
+                _GRIDS.pop(next(iter(_GRIDS)))
+            _GRIDS[key] = grid
         return grid
 
     def validate(self) -> None:
@@ -191,6 +193,7 @@ class IESProfile:
 #: default resolution is 264 KB, so the memo holds at most ~8 MB of them.
 _GRIDS: dict[bytes, ProfileGrid] = {}
 _GRIDS_MAX = 32
+_GRIDS_LOCK = threading.Lock()
 
 
 def _grid_key(p: "IESProfile", r: int) -> bytes:
