@@ -599,7 +599,7 @@ def _one_baked_quad():
     return bake(s, st), st
 
 
-def test_streamed_previews_made_side_by_side_are_the_previews(tmp_path):
+def test_streamed_previews_made_side_by_side_are_the_previews(tmp_path, monkeypatch):
     from ies_bake.outputs import write as w
     from ies_bake.outputs.preview import lux_png, tonemap_png
 
@@ -615,6 +615,16 @@ def test_streamed_previews_made_side_by_side_are_the_previews(tmp_path):
     with w.LightmapWriter(tmp_path / "out", st) as writer:
         writer(r, info)
         assert (writer.spill / "q.png").read_bytes() == (tmp_path / "True" / "q.png").read_bytes()
+        assert (writer.spill / "q.lux.png").read_bytes() == (tmp_path / "True" / "q.lux.png").read_bytes()
+    # --threads 1: the previews stay on the bake's thread
+    import dataclasses
+
+    def no_thread(*a, **k):
+        raise AssertionError("a preview thread was started with threads=1")
+
+    monkeypatch.setattr(w, "_both", no_thread)
+    with w.LightmapWriter(tmp_path / "one", dataclasses.replace(st, threads=1)) as writer:
+        writer(r, info)
         assert (writer.spill / "q.lux.png").read_bytes() == (tmp_path / "True" / "q.lux.png").read_bytes()
 
 

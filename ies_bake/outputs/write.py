@@ -163,10 +163,11 @@ class LightmapWriter:
         # instance names are unique and file-safe (scene.model.safe_name); write_outputs renames
         # the files should they collide with another output
         names = (f"{r.name}.exr", f"{r.name}.png", f"{r.name}.lux.png")
-        _exr_threads(self.settings.threads or os.cpu_count() or 1)     # as write_outputs does
+        cores = self.settings.threads or os.cpu_count() or 1
+        _exr_threads(cores)     # as write_outputs does
         try:
-            # one lightmap at a time, on the bake's thread: a core is free for the previews
-            te, tp = _write_instance(self.spill, names, r, self.settings, info, split_previews=True)
+            # one lightmap at a time, on the bake's thread: another core is free for the previews
+            te, tp = _write_instance(self.spill, names, r, self.settings, info, split_previews=cores > 1)
         except OSError as e:      # name the file the user will look for, not the spill folder's
             where = str(e.filename or "").replace(str(self.spill), str(self.out)) or str(self.out / names[0])
             raise OSError(e.errno, e.strerror or str(e), where) from None
