@@ -8,8 +8,10 @@ in order, the first stem ``s`` among ``<name>``, ``<name>_1``, ... whose ``s.exr
 glTF copies from the input (textures, IES) are renamed if they would land on any of these.
 
 Speed: each instance's EXR and previews are one job on a thread pool (OpenEXR's ZIP and Pillow's
-zlib release the GIL), and OpenEXR compresses blocks of scanlines on its own threads too; the
-tone-mapped PNG uses zlib level 1 (see :mod:`.preview`). Nothing is written twice.
+zlib release the GIL), and OpenEXR compresses blocks of scanlines on its own threads too; after
+the EXR, the two previews are made side by side where a core is free (a streamed lightmap, or a
+pool with fewer instances than threads); the tone-mapped PNG uses zlib level 1 (see
+:mod:`.preview`). Nothing is written twice.
 
 Streaming: a :class:`LightmapWriter` passed to the bake writes each instance's files the moment
 its lightmap is finished, into a spill folder beside OUT, and drops the arrays, so a bake of many
