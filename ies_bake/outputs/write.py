@@ -165,7 +165,7 @@ class LightmapWriter:
         # instance names are unique and file-safe (scene.model.safe_name); write_outputs renames
         # the files should they collide with another output
         names = (f"{r.name}.exr", f"{r.name}.png", f"{r.name}.lux.png")
-        cores = self.settings.threads or os.cpu_count() or 1
+        cores = _cores(self.settings)
         _exr_threads(cores)     # as write_outputs does
         try:
             # one lightmap at a time, on the bake's thread: another core is free for the previews
@@ -240,14 +240,15 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None,
 
         info = {"lights": report["lights"], "uv_set": report["uv_set"]}
 
+        workers = _cores(settings)
+        split = len(plan) < workers        # split the previews only while the pool leaves a core idle
+
         def one(i):
             r = result.instances[i]
             if streamed is not None and streamed.take(r.name, plan[i], stage):
                 return 0.0, 0.0
-            # split the previews only while the pool leaves a core idle
-            return _write_instance(stage, plan[i], r, settings, info, split_previews=len(plan) < workers)
+            return _write_instance(stage, plan[i], r, settings, info, split_previews=split)
 
-        workers = settings.threads or os.cpu_count() or 1
         _exr_threads(workers)
         with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="ies_bake-write") as pool:
             for te, tp in pool.map(one, range(len(plan))):  # in order: the hook counts are deterministic
@@ -301,6 +302,11 @@ def _done(folder: OutputFolder, progress, n: int = 1) -> None:
     folder.wrote(n)
     if progress is not None:
         progress.update(n)
+
+
+def _cores(settings) -> int:
+    """The threads the writing may use: ``settings.threads``, else every core."""
+    return settings.threads or os.cpu_count() or 1
 
 
 def _exr_threads(n: int) -> None:
