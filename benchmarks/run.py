@@ -81,7 +81,20 @@ def run_all(mode, *, threads: int | None = None, names=None, log=print) -> dict:
     """Run the sections named in ``names`` (all when None) in order; the result dict holds
     ``schema_version``, ``provenance``, each section's KEYS, ``sections`` (the names run) and
     ``summary``."""
+    from ies_bake import reuse
+
     chosen = sections.load(names)
+    # every figure is of cold bakes (each computes its whole geometry pass), as a user's first
+    # bake of a scene: re-bakes that reuse it (ies_bake.reuse) are measured apart, by the shadow
+    # section's "rebake" entry
+    was = reuse.set_enabled(False)
+    try:
+        return _run_sections(chosen, mode, threads, log)
+    finally:
+        reuse.set_enabled(was)
+
+
+def _run_sections(chosen, mode, threads, log) -> dict:
     t0 = time.perf_counter()
     res = {"schema_version": SCHEMA_VERSION}
     res["provenance"] = common.provenance(mode)

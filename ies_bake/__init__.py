@@ -17,6 +17,7 @@ before it has parsed its arguments) loads neither numpy nor OpenCL, Embree or ma
     bake, BakeSettings, BakeResult, write_outputs  -- the bake and its outputs
     write_exr, read_exr                            -- OpenEXR lightmaps (outputs/exr.py)
     relight                                        -- light groups recombined without baking again
+    reuse.clear / reuse.set_enabled                -- the geometry pass kept for re-bakes (ies_bake.reuse)
     ProfileError (IESParseError, LDTParseError), GltfError, BakeError -- bad input, with file and place
 """
 from __future__ import annotations

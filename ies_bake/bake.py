@@ -23,7 +23,7 @@ its own samples, so results do not depend on the tile size.
 """
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 import itertools
@@ -44,6 +44,7 @@ from .guards import MIB, LIGHTMAP_BYTES_PER_TEXEL, LoadLimits
 from .outputs.dilate import dilate
 from .outputs.finite import check_lightmap
 from .outputs.report import bake_report, light_entries
+from . import reuse
 from .progress import phase, wants_bar
 from .scene.build import load_scene
 from .scene.groups import check_groups, light_groups
@@ -112,11 +113,12 @@ class TileRun:
     totals: dict = field(default_factory=lambda: {"pairs": 0, "pairs_culled": 0, "rays": 0, "inside_rays": 0,
                                                   "samples": 0, "invalid_samples": 0, "tiles": 0,
                                                   "rays_saved_by_exact_culling": 0,
-                                                  "inside_samples_skipped": 0})
+                                                  "inside_samples_skipped": 0, "inside_samples_reused": 0})
     groups: object = None       # ies_bake.scene.groups.LightGroups, or None
     members: tuple = ()         # groups.members(pack): each group's packed lights, for accumulate_groups
     culler: object | None = None      # ies_bake.culling.ExactCuller from visibility_and_culler, or None
     helper: object | None = None      # the bake's helper ThreadPoolExecutor: texel areas overlap the tiles
+    geometry: bytes | None = None     # reuse.geometry_key of the scene: results kept for re-bakes (None: off)
 
     def __post_init__(self):
         # Ray arrays reused by every tile (and, with a pooled OpenCL runner, by later bakes):
@@ -149,13 +151,28 @@ class Lightmap:
         self.groups = np.zeros((len(self.group_names), (r1 - r0) * W, 3), np.float32) if self.group_names else None
         self.areas_job = None      # a future of this map's texel_areas (no coverage), see areas_ahead
 
-    def areas_ahead(self, helper) -> None:
+    def areas_ahead(self, helper, geometry: bytes | None = None) -> None:
         """Compute the whole map's texel areas on ``helper`` while its tiles are baked: they
         depend on the geometry and UVs only (the coverage mask is applied in :meth:`finish`), and
         the helper thread is idle between bands (rasterising one band takes less than lighting
-        it), so the statistics no longer wait for them at the end."""
-        if self.offset == 0 and self.img.shape[0] == self.W * self.H:
-            self.areas_job = helper.submit(texel_areas, self.inst, self.W, self.H)
+        it), so the statistics no longer wait for them at the end. With ``geometry`` (a
+        reuse.geometry_key) they are kept for, or taken from, an earlier bake of the same geometry."""
+        if self.offset != 0 or self.img.shape[0] != self.W * self.H:
+            return
+        key = reuse.areas_key(geometry, self.index, self.W, self.H) if geometry is not None else None
+        kept = reuse.MEMO.get(key) if key is not None else None
+        if kept is not None:
+            self.areas_job = Future()
+            self.areas_job.set_result(kept.copy())      # finish() zeroes the uncovered texels in place
+            return
+
+        def areas():
+            a = texel_areas(self.inst, self.W, self.H)
+            if key is not None:
+                reuse.MEMO.put(key, a.copy())
+            return a
+
+        self.areas_job = helper.submit(areas)
 
     def finish(self, run: TileRun, areas=None) -> InstanceResult:
         """Dilated and with its statistics; ``areas`` : the instance's (H, W) texel_areas when
@@ -197,14 +214,27 @@ def tile_limit(settings: BakeSettings, lights: int) -> int:
     return max(settings.samples ** 2, min(settings.tile_size, PAIR_BUDGET // max(lights, 1)))
 
 
-def bake_band(run: TileRun, tex, lm: Lightmap) -> None:
+def bake_band(run: TileRun, tex, lm: Lightmap, rows: tuple[int, int] | None = None) -> None:
     """One band of texel rows (``tex``, from Rasterizer.rows) into ``lm``, tile by tile: the work
-    the local loop and a distributed task (ies_bake.distributed) share."""
+    the local loop and a distributed task (ies_bake.distributed) share. ``rows`` : the band's
+    (r0, r1), with ``run.geometry`` set: its buried-sample masks are kept for, or taken from, an
+    earlier bake of the same geometry (ies_bake.reuse)."""
     lm.counts["overlap"] += int(tex.overlap_samples)
     with run.stages("tiles"):
         spans = list(tiles(tex.pixel, run.tile_limit))
+    s = run.settings
+    key = kept = record = None
+    if rows is not None and run.geometry is not None and s.inside_rays > 0 and run.vis is not None:
+        key = reuse.inside_key(run.geometry, lm.index, lm.W, lm.H, s.samples, rows, s.inside_rays, s.device)
+        kept = reuse.MEMO.get(key)
+        if kept is not None and kept.shape[0] != tex.pixel.shape[0]:
+            kept = None     # cannot happen for equal keys; a mismatch is recomputed, never used
+        if kept is None:
+            record = np.empty(tex.pixel.shape[0], bool)
     for a, b, starts in spans:
-        _bake_tile(run, tex, a, b, starts, lm)
+        _bake_tile(run, tex, a, b, starts, lm, None if kept is None else kept[a:b], record)
+    if record is not None:
+        reuse.MEMO.put(key, record)
 
 
 def finish_lightmap(run: TileRun, lm: Lightmap, areas=None) -> InstanceResult:
@@ -228,8 +258,8 @@ def _bake_bands(run: TileRun, scene, sizes, bands) -> list:
                 results.append(finish_lightmap(run, current))
             current = Lightmap(i, scene.instances[i], *sizes[i], group_names=run.groups.names if run.groups else ())
             if run.helper is not None:
-                current.areas_ahead(run.helper)
-        bake_band(run, tex, current)
+                current.areas_ahead(run.helper, run.geometry)
+        bake_band(run, tex, current, (r0, r1))
         if run.bar is not None:
             run.bar.update((r1 - r0) * current.W)
     if current is not None:
@@ -255,9 +285,12 @@ def _cull_pool(vis):
     return vis.parallel if vis.threads >= 4 else None
 
 
-def _bake_tile(run: TileRun, tex, a: int, b: int, starts: np.ndarray, lm: Lightmap) -> None:
+def _bake_tile(run: TileRun, tex, a: int, b: int, starts: np.ndarray, lm: Lightmap,
+               kept: np.ndarray | None = None, record: np.ndarray | None = None) -> None:
     """Samples [a, b) of a band (whole texels, whose first samples are at a + ``starts``): inside
-    test, contribution, cull, shadows, accumulation into the lightmap ``lm``."""
+    test, contribution, cull, shadows, accumulation into the lightmap ``lm``. ``kept`` : (b - a,)
+    bool, the samples' valid mask from an earlier bake (no inside test); ``record`` : the band's
+    (n,) bool array to write this tile's valid mask into (for ies_bake.reuse)."""
     settings, stages, backend, vis, totals = run.settings, run.stages, run.backend, run.vis, run.totals
     L, img, cov, counts = run.lights, lm.img, lm.cov, lm.counts
     totals["tiles"] += 1
@@ -272,7 +305,10 @@ def _bake_tile(run: TileRun, tex, a: int, b: int, starts: np.ndarray, lm: Lightm
     if run.culler is not None and run.culler.enabled:
         with stages("exact_cull"):
             blocks = Blocks(pos, geo, pixel, lm.W, mags, run.shadow_bias)
-    if settings.inside_rays > 0 and vis is not None:
+    if kept is not None:
+        valid = kept
+        totals["inside_samples_reused"] += k
+    elif settings.inside_rays > 0 and vis is not None:
         skip = None
         if blocks is not None:
             with stages("exact_cull"):
@@ -284,6 +320,8 @@ def _bake_tile(run: TileRun, tex, a: int, b: int, starts: np.ndarray, lm: Lightm
         totals["inside_rays"] += vis.rays_traced - before
     else:
         valid = np.ones(k, bool)
+    if record is not None:
+        record[a:b] = valid
     counts["invalid"] += int(k - valid.sum())
     with stages("contribution"):
         backend.contribution(valid=valid, host=False)
@@ -474,7 +512,8 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
                    tile_limit(settings, L), stages,
                    shared_bar if shared_bar is not None else bar, hand_on,
                    {"lights": light_info, "uv_set": int(scene.uv_set)}, culler=vis_state["culler"],
-                   helper=helper if tasks is None else None)
+                   helper=helper if tasks is None else None,
+                   geometry=reuse.geometry_key(scene) if tasks is None and reuse.enabled() else None)
         if groups is not None:
             run.groups, run.members = groups, groups.members(pack)
         cluster = remote = None

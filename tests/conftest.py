@@ -49,3 +49,16 @@ def private_program_cache(tmp_path_factory) -> Path:
         os.environ.pop("IES_BAKE_CACHE_DIR", None)
     else:
         os.environ["IES_BAKE_CACHE_DIR"] = old
+
+
+@pytest.fixture(autouse=True)
+def cold_bakes(request):
+    """Every bake computes its whole geometry pass: the tests compare the work bakes do (rays,
+    counters) from bake to bake, which re-bakes of the same geometry would skip (ies_bake.reuse).
+    tests/test_reuse.py turns reuse on for its own tests."""
+    from ies_bake import reuse
+
+    previous = reuse.set_enabled(request.node.get_closest_marker("reuse") is not None)
+    yield
+    reuse.set_enabled(previous)
+    reuse.clear()

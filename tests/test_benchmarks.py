@@ -140,6 +140,12 @@ def test_end_to_end_rates(run):
     assert all(v >= 0 for v in stages.values())
     assert sum(stages.values()) <= e2e["seconds_total"] * (1 + 1e-9)   # one repeat: parts of the total
     assert e2e["kernel_seconds"]["contribution"] > 0
+    # the re-bakes reused every sample's buried-sample test (and traced the same shadow rays)
+    rb = e2e["rebake"]
+    assert rb["inside_samples_reused"] == e2e["samples"] and rb["stages"].get("inside", 0.0) == 0.0
+    assert close(rb["speedup"], e2e["seconds_total"] / rb["seconds_total"])
+    assert close(res["summary"]["rebake_speedup"], rb["speedup"])
+    assert e2e["inside_rays"] > 0          # while every figure above is of cold bakes
 
 
 def test_kernel_against_numpy(run):

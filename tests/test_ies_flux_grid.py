@@ -311,10 +311,10 @@ def test_grids_are_kept_by_table_content():
 def test_grid_memo_is_bounded_and_safe_across_threads(monkeypatch):
     import threading
 
+    from ies_bake.memo import BoundedMemo
     from ies_bake.photometry import profile as profile_module
 
-    monkeypatch.setattr(profile_module, "_GRIDS", {})
-    monkeypatch.setattr(profile_module, "_GRIDS_MAX", 3)
+    monkeypatch.setattr(profile_module, "GRIDS", BoundedMemo(3))
     base = _smooth_profile("C")
     profiles = []
     for k in range(12):
@@ -337,4 +337,4 @@ def test_grid_memo_is_bounded_and_safe_across_threads(monkeypatch):
     for t in threads:
         t.join()
     assert not errors, errors
-    assert len(profile_module._GRIDS) <= 3
+    assert len(profile_module.GRIDS) <= 3

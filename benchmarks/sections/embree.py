@@ -48,6 +48,7 @@ SUMMARY_ROWS = [
     ("end_to_end_vs_embree_cpu_ratio", "  in CPU seconds (every thread)", "x"),
     ("rays_saved_by_exact_culling", "rays saved by exact culling", ""),
     ("exact_culling_speedup", "bake time, exact culling off / on", "x"),
+    ("rebake_speedup", "re-bake of the same geometry (kept geometry pass), speedup", "x"),
     ("inside_vs_embree_ratio", "inside stage / raw Embree closest-hit", "x"),
 ]
 
@@ -179,6 +180,7 @@ def bench_shadow(mode: Mode, threads: int) -> tuple[dict, dict, dict]:
             reference.append(bake(scene, ref_settings, progress=False).report)
         for _ in range(max(1, min(2, mode.repeats))):
             occ1.append(raw.occluded(1, pool)[:2])
+    rebake = _rebakes(scene, settings, mode.repeats, warm)
 
     stages = stage_medians(reports)
     rays, inside_rays = warm["rays"], warm["inside_rays"]
@@ -261,8 +263,30 @@ def bench_shadow(mode: Mode, threads: int) -> tuple[dict, dict, dict]:
                       "seconds_total": median(ref_totals), "seconds_total_repeats": ref_totals,
                       "stages": {k: v for k, v in stage_medians(reference).items() if k in STAGES}},
         "exact_culling_speedup": median(ref_totals) / total,
+        "rebake": {**rebake, "speedup": total / rebake["seconds_total"]},
     }
     return shadow, inside, end_to_end
+
+
+def _rebakes(scene, settings, repeats: int, warm: dict) -> dict:
+    """Re-bakes of the same geometry with the geometry pass kept (ies_bake.reuse), as a designer
+    re-baking after editing lights, in one process: one priming bake, then ``repeats`` timed."""
+    from ies_bake import bake, reuse
+
+    was = reuse.set_enabled(True)
+    try:
+        reuse.clear()
+        bake(scene, settings, progress=False)
+        reports = [bake(scene, settings, progress=False).report for _ in range(max(1, repeats))]
+    finally:
+        reuse.set_enabled(was)
+    for r in reports:
+        if r["rays"] != warm["rays"] or r["inside_samples_reused"] != warm["samples"] or r["inside_rays"] != 0:
+            raise RuntimeError("a re-bake did not reuse the whole geometry pass, or traced other shadow rays")
+    totals = [r["seconds"]["total"] for r in reports]
+    return {"seconds_total": median(totals), "seconds_total_repeats": totals,
+            "inside_samples_reused": reports[0]["inside_samples_reused"],
+            "stages": {k: v for k, v in stage_medians(reports).items() if k in STAGES}}
 
 
 
@@ -291,6 +315,7 @@ def summary(res: dict) -> dict:
         "end_to_end_vs_embree_cpu_ratio": e2e["end_to_end_vs_embree_cpu_ratio"],
         "rays_saved_by_exact_culling": e2e["rays_saved_by_exact_culling"],
         "exact_culling_speedup": e2e["exact_culling_speedup"],
+        "rebake_speedup": e2e["rebake"]["speedup"],
     }
 
 

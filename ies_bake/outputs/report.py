@@ -69,6 +69,7 @@ def bake_report(scene, settings, pack, results, totals, shadow_bias, backend, ke
         "rays": totals["rays"], "inside_rays": totals["inside_rays"],
         "rays_saved_by_exact_culling": totals.get("rays_saved_by_exact_culling", 0),
         "inside_samples_skipped": totals.get("inside_samples_skipped", 0),
+        "inside_samples_reused": totals.get("inside_samples_reused", 0),
         "samples": totals["samples"], "invalid_samples": totals["invalid_samples"],
         "tiles": totals["tiles"], "shadow_bias_m": shadow_bias,
         "device": {**backend.description, "program_reused": bool(reused)},

@@ -3,10 +3,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import hashlib
-import threading
 
 import numpy as np
 
+from ..memo import BoundedMemo
 from .constants import VERSION_LINES
 from .frames import as_directions, photometric_from_light
 from .grid import ProfileGrid, grid_angles
@@ -166,18 +166,13 @@ class IESProfile:
         if r != resolution or not 2 <= r <= 8192 or r % 2:
             raise ValueError(f"grid resolution must be an even integer in [2, 8192], got {resolution!r}")
         key = _grid_key(self, r)
-        hit = _GRIDS.get(key)
+        hit = GRIDS.get(key)
         if hit is not None:
             return hit
         vert, horiz = grid_angles(r, self.photometric_type)
         values = unfolded_table(self).evaluate(vert, horiz).reshape(r + 1, r + 1).astype(np.float32)
-        values.flags.writeable = False          # shared by every later bake of the same table
-        grid = ProfileGrid(values=values, resolution=r)
-        with _GRIDS_LOCK:       # bakes on several threads (a Dask worker's) share the memo
-            while len(_GRIDS) >= _GRIDS_MAX:
-                _GRIDS.pop(next(iter(_GRIDS)))
-            _GRIDS[key] = grid
-        return grid
+        # read-only (the memo's rule): shared by every later bake of the same table, on any thread
+        return GRIDS.put(key, ProfileGrid(values=values, resolution=r))
 
     def validate(self) -> None:
         """Check the in-memory fields are a profile this module can evaluate and write.
@@ -191,9 +186,7 @@ class IESProfile:
 
 #: ProfileGrids by the content of the table they resample (see :func:`_grid_key`); a grid of the
 #: default resolution is 264 KB, so the memo holds at most ~8 MB of them.
-_GRIDS: dict[bytes, ProfileGrid] = {}
-_GRIDS_MAX = 32
-_GRIDS_LOCK = threading.Lock()
+GRIDS = BoundedMemo(32)
 
 
 def _grid_key(p: "IESProfile", r: int) -> bytes:

@@ -23,15 +23,15 @@ import io
 import os
 from pathlib import Path
 import sys
-import threading
 from typing import Sequence
 
 import numpy as np
 
+from ..memo import BoundedMemo
+
 _FORMAT = b"ies_bake-uvgen-v1"
-_MEMO: dict[str, list["ChartedPrimitive"]] = {}
-_MEMO_MAX = 64
-_MEMO_LOCK = threading.Lock()
+#: Charted primitives by :func:`cache_key`; scenes loaded on several threads share it.
+_MEMO = BoundedMemo(64)
 
 #: Seconds xatlas may run for one mesh (about 15 s per 100k triangles); $IES_BAKE_XATLAS_TIMEOUT overrides.
 XATLAS_TIMEOUT = float(os.environ.get("IES_BAKE_XATLAS_TIMEOUT") or 900.0)
@@ -289,14 +289,9 @@ def generate_lightmap_uvs(primitives: Sequence[tuple[np.ndarray, np.ndarray]], *
     if parts is None:
         parts = _run_xatlas(prims, resolution, padding)
         _store(file, parts)
-    with _MEMO_LOCK:       # scenes loaded on several threads share the memo
-        while len(_MEMO) >= _MEMO_MAX:
-            _MEMO.pop(next(iter(_MEMO)))
-        _MEMO[key] = parts
-    return parts
+    return _MEMO.put(key, parts)
 
 
 def clear_memo() -> None:
     """Forget the in-process results (tests use it to exercise the disk cache)."""
-    with _MEMO_LOCK:
-        _MEMO.clear()
+    _MEMO.clear()

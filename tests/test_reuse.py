@@ -1,0 +1,228 @@
+"""Re-bakes of the same geometry (ies_bake.reuse): the buried-sample masks and texel areas kept
+from an earlier bake give exactly what computing them again gives, and any change to what they
+depend on computes them again. Plus the bounded memo (ies_bake.memo) every kept result lives in.
+
+Each re-bake is compared with a cold bake of the same scene and settings after reuse.clear(),
+never with the earlier bake's own output alone: a kept result that was wrong for the new scene
+would differ from the cold bake."""
+from __future__ import annotations
+
+import sys
+import threading
+
+import numpy as np
+import pytest
+
+from bake_helpers import instance, light, scene
+from ies_bake import BakeSettings, bake, reuse
+from ies_bake.memo import BoundedMemo
+from ies_bake.photometry import isotropic_profile, make_profile
+from ies_bake.scene.shapes import box, panel
+
+ISO = isotropic_profile(300.0)
+
+
+def _settings(**kw):
+    base = dict(resolution=64, samples=1, padding=0, device="auto", previews=False)
+    base.update(kw)
+    return BakeSettings(**base)
+
+
+def _scene(box_x=0.0, lights=None):
+    """A 4 x 4 m floor cut by a 1 m box half sunk into it: the floor texels inside the box are
+    buried (the box's inner faces surround them), the rest are not."""
+    floor = instance(panel("floor", (-2.0, 0.0, 2.0), (4.0, 0.0, 0.0), (0.0, 0.0, -4.0), 4, 4))
+    cube = instance(box("cube", (box_x, 0.0, 0.0), (1.0, 1.0, 1.0)), node=1)
+    lights = lights if lights is not None else [light(ISO, (0.5, 2.5, 0.7))]
+    return scene([floor, cube], lights)
+
+
+def _cold(sc, settings):
+    reuse.clear()
+    return bake(sc, settings, progress=False)
+
+
+def _same(a, b):
+    for x, y in zip(a.instances, b.instances, strict=True):
+        assert np.array_equal(x.irradiance, y.irradiance), x.name
+        assert np.array_equal(x.coverage, y.coverage), x.name
+        for k in ("lux_min", "lux_max", "lux_avg", "area_m2", "u0", "invalid_samples", "samples"):
+            assert x.stats[k] == y.stats[k], (x.name, k)
+
+
+pytestmark = pytest.mark.reuse       # conftest.cold_bakes leaves reuse on for these tests
+
+
+@pytest.fixture(autouse=True)
+def _empty_memo():
+    assert reuse.enabled()
+    reuse.clear()
+    yield
+    reuse.clear()
+
+
+def test_rebake_reuses_the_geometry_pass_exactly():
+    sc, st = _scene(), _settings()
+    first = bake(sc, st, progress=False)
+    r1 = first.report
+    assert r1["invalid_samples"] > 0 and r1["inside_rays"] > 0 and r1["inside_samples_reused"] == 0
+    again = bake(sc, st, progress=False)
+    r2 = again.report
+    assert r2["inside_samples_reused"] == r2["samples"] == r1["samples"]
+    assert r2["inside_rays"] == 0 and r2["inside_samples_skipped"] == 0
+    assert r2["invalid_samples"] == r1["invalid_samples"]
+    _same(again, first)
+    geo = reuse.geometry_key(sc)
+    for i, r in enumerate(first.instances):
+        assert reuse.areas_key(geo, i, r.width, r.height) in reuse.MEMO
+
+
+def test_edited_lights_reuse_and_match_a_cold_bake():
+    """The designer's loop: same geometry, other lights (moved, another profile, one more)."""
+    st = _settings()
+    bake(_scene(), st, progress=False)
+    beam = make_profile([0.0, 30.0, 60.0, 90.0], [0.0], [900.0, 700.0, 100.0, 0.0])
+    edited = _scene(lights=[light(ISO, (-0.8, 2.0, 0.3)), light(beam, (1.0, 2.2, -1.0), name="beam", key=1)])
+    warm = bake(edited, st, progress=False)
+    assert warm.report["inside_samples_reused"] == warm.report["samples"]
+    assert warm.report["inside_rays"] == 0
+    _same(warm, _cold(edited, st))
+
+
+def test_moved_geometry_is_computed_again():
+    st = _settings()
+    before = bake(_scene(), st, progress=False)
+    moved = _scene(box_x=1.75)          # the box now hangs over the floor's edge: fewer buried texels
+    warm = bake(moved, st, progress=False)
+    assert warm.report["inside_samples_reused"] == 0 and warm.report["inside_rays"] > 0
+    assert warm.report["invalid_samples"] != before.report["invalid_samples"]
+    _same(warm, _cold(moved, st))
+
+
+def test_geometry_edited_in_place_is_seen():
+    st = _settings()
+    sc = _scene()
+    bake(sc, st, progress=False)
+    key = reuse.geometry_key(sc)
+    cube = sc.instances[1]
+    cube.positions[:, 0] += np.float32(1.75)     # the same arrays, new values
+    assert reuse.geometry_key(sc) != key
+    warm = bake(sc, st, progress=False)
+    assert warm.report["inside_samples_reused"] == 0
+    _same(warm, _cold(sc, st))
+
+
+@pytest.mark.parametrize("change", [dict(inside_rays=4), dict(samples=2), dict(resolution=48),
+                                    dict(tile_size=1024)])
+def test_other_settings_are_computed_again(change):
+    sc = _scene()
+    bake(sc, _settings(), progress=False)
+    st = _settings(**change)
+    warm = bake(sc, st, progress=False)
+    r = warm.report
+    if change.get("tile_size"):
+        # other bands: the first band's rows differ, so its masks are not taken
+        assert r["inside_samples_reused"] < r["samples"]
+    else:
+        assert r["inside_samples_reused"] == 0
+    _same(warm, _cold(sc, st))
+
+
+def test_kept_masks_do_not_depend_on_the_tiles(monkeypatch):
+    """Masks kept from a bake with one tile per band serve a bake that splits each band into
+    small tiles (as more lights do), and give what that bake computes cold."""
+    bake_module = sys.modules["ies_bake.bake"]
+    sc, st = _scene(), _settings()
+    bake(sc, st, progress=False)
+    monkeypatch.setattr(bake_module, "tile_limit", lambda settings, lights: 300)
+    warm = bake(sc, st, progress=False)
+    assert warm.report["tiles"] > 4 and warm.report["inside_samples_reused"] == warm.report["samples"]
+    _same(warm, _cold(sc, st))
+
+
+def test_reuse_can_be_turned_off():
+    sc, st = _scene(), _settings()
+    bake(sc, st, progress=False)
+    assert len(reuse.MEMO) > 0
+    assert reuse.set_enabled(False) is True and not reuse.enabled()
+    try:
+        assert len(reuse.MEMO) == 0                                  # what was kept is dropped
+        r = bake(sc, st, progress=False).report
+        assert r["inside_samples_reused"] == 0 and r["inside_rays"] > 0 and len(reuse.MEMO) == 0
+    finally:
+        reuse.set_enabled(True)
+
+
+def test_no_inside_test_keeps_no_masks():
+    sc = _scene()
+    bake(sc, _settings(inside_rays=0), progress=False)
+    r = bake(sc, _settings(inside_rays=0), progress=False).report
+    assert r["inside_samples_reused"] == 0 and r["invalid_samples"] == 0
+
+
+def test_kept_arrays_are_read_only_and_bounded(monkeypatch):
+    sc, st = _scene(), _settings()
+    monkeypatch.setattr(reuse, "MEMO", BoundedMemo(4096, 20_000))     # room for the masks, not the areas
+    bake(sc, st, progress=False)
+    assert reuse.MEMO.nbytes <= 20_000 and len(reuse.MEMO) > 0
+    geo = reuse.geometry_key(sc)
+    assert reuse.areas_key(geo, 0, 64, 64) not in reuse.MEMO           # 32 KB of float64: too big
+    warm = bake(sc, st, progress=False)
+    assert warm.report["inside_samples_reused"] == warm.report["samples"]
+    _same(warm, _cold(sc, st))
+
+
+# -- the memo --------------------------------------------------------------------------------
+
+def test_memo_evicts_oldest_by_count_and_bytes():
+    m = BoundedMemo(3, 100)
+    for k in range(5):
+        m.put(k, np.zeros(10, np.uint8))
+    assert len(m) == 3 and [k in m for k in range(5)] == [False, False, True, True, True]
+    m.put("big", np.zeros(80, np.uint8))        # the count evicts 2; then 20 + 80 fits in 100
+    assert [k in m for k in (2, 3, 4, "big")] == [False, True, True, True] and m.nbytes == 100
+    m.put("more", np.zeros(15, np.uint8))       # 100 + 15 > 100: the oldest go until it fits
+    assert [k in m for k in (3, 4, "big", "more")] == [False, False, True, True] and m.nbytes == 95
+    m.put("huge", np.zeros(101, np.uint8))      # larger than the bound on its own: not kept
+    assert "huge" not in m and m.nbytes == 95
+    m.put("more", np.zeros(5, np.uint8))        # replacing a key replaces its bytes
+    assert m.nbytes == 85 and m.get("more").shape == (5,)
+    m.clear()
+    assert len(m) == 0 and m.nbytes == 0 and m.get(4) is None
+
+
+def test_memo_values_are_read_only():
+    m = BoundedMemo(4)
+    a = m.put("a", np.arange(4.0))
+    with pytest.raises(ValueError):
+        a[0] = 1.0
+    t = m.put("t", (np.zeros(2), np.ones(3), "label"))
+    assert not t[0].flags.writeable and not t[1].flags.writeable
+    with pytest.raises(ValueError):
+        BoundedMemo(0)
+
+
+def test_memo_is_consistent_across_threads():
+    m = BoundedMemo(8, 8 * 64)
+    errors = []
+
+    def work(offset):
+        try:
+            for i in range(400):
+                k = (i + offset) % 20
+                v = m.get(k)
+                if v is None:
+                    m.put(k, np.full(64, k, np.uint8))
+                else:
+                    assert v.shape == (64,) and int(v[0]) == k
+                assert m.nbytes <= 8 * 64 and len(m) <= 8
+        except BaseException as e:      # reported on the test's thread
+            errors.append(e)
+
+    threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors, errors
+    assert m.nbytes == 64 * len(m)
