@@ -553,6 +553,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
     if indirect is not None:
         report.update({k: v for k, v in indirect.items() if k != "emissive_group"})
     report["grids"] = [g.entry() for g in grids]
+    report["warnings"] = report.get("warnings", []) + [w for w in (g.warning() for g in grids) if w]
     if cluster is not None:
         report["distributed"] = cluster
     return BakeResult(scene, settings, results, report, grids)

@@ -41,7 +41,8 @@ def _add_bake_options(p: argparse.ArgumentParser) -> None:
     size = p.add_mutually_exclusive_group()
     size.add_argument("--resolution", type=int, metavar="N", help="N x N texels for every lightmap")
     size.add_argument("--texel-density", type=float, metavar="D",
-                      help=f"texels per metre (default {d.texel_density:g}); size rounded up to a multiple of 4")
+                      help=f"texels per metre (default {d.texel_density:g}; demo: {DEMO_TEXEL_DENSITY:g}); "
+                           "size rounded up to a multiple of 4")
     p.add_argument("--min-size", type=int, default=d.min_size, metavar="N", help=f"smallest lightmap side (default {d.min_size})")
     p.add_argument("--max-size", type=int, default=d.max_size, metavar="N", help=f"largest lightmap side (default {d.max_size})")
     p.add_argument("--samples", type=int, default=d.samples, metavar="S",
@@ -160,7 +161,8 @@ def _settings_from(args, *, default_density: float | None = None, default_bounce
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ies-bake",
-        description="Bake direct-irradiance lightmaps (lux) for glTF scenes lit by IES lights.",
+        description="Bake irradiance lightmaps (lux: direct, and bounced with --bounces) for glTF scenes "
+                    "lit by IES lights.",
     )
     parser.add_argument("--version", action="version", version=f"ies_bake {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks of internal errors")
@@ -180,7 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_cluster_options(p)
     _add_bake_options(p)
 
-    p = sub.add_parser("demo", help="build the built-in furnished room with six IES luminaires and bake it")
+    p = sub.add_parser("demo", help="build the built-in furnished room (seven IES luminaires, six profiles) and bake it")
     p.add_argument("-o", "--output", default="ies_bake_demo", metavar="OUT", help="output folder (default ./ies_bake_demo)")
     _add_bake_options(p)
 
@@ -298,9 +300,12 @@ def _cmd_ies_convert(args) -> int:
     suffix = Path(args.output).suffix.lower()
     if suffix not in writers:
         raise BakeError(args.output, None, f"unknown output format {suffix or '(no suffix)'!r}: expected .ies or .ldt")
+    from .photometry.eulumdat import ldt_losses
+
     profile = read_profile(args.input, max_values=args.max_ies_values)
     writers[suffix](profile, args.output)
-    for w in profile.warnings:
+    lost = ldt_losses(profile) if suffix == ".ldt" else []
+    for w in [*profile.warnings, *lost]:
         print(f"  warning: {printable(w)}", file=sys.stderr)
     print(f"{args.input} -> {args.output}: {profile.total_flux():.1f} lm")
     return 0

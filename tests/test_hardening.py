@@ -610,7 +610,8 @@ def test_streamed_previews_made_side_by_side_are_the_previews(tmp_path, monkeypa
         (tmp_path / str(split)).mkdir()
         w._write_instance(tmp_path / str(split), ("q.exr", "q.png", "q.lux.png"), r, st, info, split_previews=split)
         assert (tmp_path / str(split) / "q.png").read_bytes() == tonemap_png(r.irradiance, r.coverage)
-        assert (tmp_path / str(split) / "q.lux.png").read_bytes() == lux_png("q", r.irradiance, r.coverage)
+        assert (tmp_path / str(split) / "q.lux.png").read_bytes() == lux_png("q", r.irradiance, r.coverage,
+                                                                              avg=r.stats["lux_avg"])
     # the streamed writer splits them: the CLI's files are those same bytes
     with w.LightmapWriter(tmp_path / "out", st) as writer:
         writer(r, info)

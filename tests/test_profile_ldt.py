@@ -315,3 +315,53 @@ def test_gltf_builder_embeds_a_converted_ies(tmp_path):
     for p in scene.profiles:
         assert p.source_format == "IES" and p.version == "LM-63-2002"
         np.testing.assert_allclose(p.intensity(d), profile.intensity(d), rtol=1e-12)
+
+
+_TILT_IES = """IESNA:LM-63-2002
+[TEST] tilt
+TILT=INCLUDE
+1
+3
+0 45 90
+1.0 0.9 0.8
+1 1000 1 3 1 1 2 0 0 0
+1 1 10
+0 45 90
+0
+300 250 100
+"""
+
+
+def test_convert_to_ldt_names_what_eulumdat_cannot_hold(tmp_path, capsys):
+    """ies convert .ies -> .ldt warns, once each, about what is lost or reinterpreted, and says
+    nothing for a profile EULUMDAT holds whole."""
+    def convert(profile=None, text=None):
+        src = tmp_path / "src.ies"
+        if text is None:
+            write_ies(profile, src)
+        else:
+            src.write_text(text)
+        dst = tmp_path / "out.ldt"
+        assert cli.main(["ies", "convert", str(src), str(dst)]) == 0
+        return [ln for ln in capsys.readouterr().err.splitlines() if "warning" in ln], dst
+
+    v = [0, 30, 60, 90]
+    clean = make_profile(v, [0, 90], [[500, 400, 200, 0], [450, 380, 150, 0]], lumens_per_lamp=2000.0)
+    assert convert(clean)[0] == []
+    absolute, _ = convert(make_profile(v, [0, 90], [[500, 400, 200, 0], [450, 380, 150, 0]]))
+    assert len(absolute) == 1 and "absolute photometry" in absolute[0]
+    hot = make_profile(v, [0], [900, 800, 400, 0], lumens_per_lamp=100.0)
+    lorl, _ = convert(hot)
+    assert len(lorl) == 1 and f"LORL {hot.total_flux() / 100.0 * 100.0:.4g} %" in lorl[0]
+    h = np.arange(0, 361, 90)
+    cd = np.array([[300, 200, 0, 0], [280, 150, 0, 0], [260, 120, 0, 0], [240, 110, 0, 0], [310, 210, 0, 0]], float)
+    seam, ldt = convert(make_profile(v, h, cd, lumens_per_lamp=5000.0))
+    lines = [w for w in seam if "C360 plane is not written" in w]
+    assert len(lines) == 1 and "up to 10 cd" in lines[0]
+    back = read_profile(ldt)                    # read back: C0 kept, C360 = C0 (the source's is gone)
+    bh, bcd = np.asarray(back.horizontal_angles), np.asarray(back.candela) * back.scale
+    assert bh[0] == 0.0 and bh[-1] == 360.0
+    np.testing.assert_allclose(bcd[0], cd[0], rtol=1e-12)
+    np.testing.assert_allclose(bcd[-1], cd[0], rtol=1e-12)
+    tilt, _ = convert(text=_TILT_IES)
+    assert len([w for w in tilt if "TILT=INCLUDE is not written" in w]) == 1

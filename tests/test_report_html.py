@@ -132,3 +132,58 @@ def test_report_html_in_chromium_matches_report_json(baked):
     profiles = {os.path.basename(l["name"]) for l in report["lights"]}
     assert 1 <= page["luminaires"] <= len(profiles) and page["polar"] == 2 * page["luminaires"]
     assert page["warnings"] == report["warnings"]
+
+
+def test_luminaire_schedule_names_embedded_profiles(baked):
+    """The demo embeds its profiles as bufferViews: the schedule names each by its EXT_lights_ies
+    entry's name (as --light-groups by-profile does), not by "bufferView N"."""
+    from ies_bake import load_scene
+    from ies_bake.analysis.report_html import luminaire_schedule
+
+    out, _ = baked
+    scene = load_scene(out / "demo_room.glb")
+    entries = scene.asset.json["extensions"]["EXT_lights_ies"]["lights"]
+    rows = luminaire_schedule(scene)
+    assert [r["profile"] for r in rows] == [entries[k]["name"] for k in sorted({l.profile_key for l in scene.lights})]
+    assert sum(r["count"] for r in rows) == len(scene.lights)
+    html = (out / "report.html").read_text()
+    assert "bufferView" not in html and all(f">{r['profile']}<" in html for r in rows)
+
+
+def test_report_json_lists_the_analysis_files(baked):
+    """report.json's outputs name report.html and every grids/ file, and each grid names its own."""
+    out, report = baked
+    outs = report["outputs"]
+    assert outs["report_html"] == str(out / "report.html") and (out / "report.html").is_file()
+    on_disk = sorted(str(p) for p in (out / "grids").iterdir())
+    assert sorted(outs["grids"]) == on_disk and len(on_disk) == 3 * len(report["grids"])
+    for g in report["grids"]:
+        assert g["files"] == {ext: f"grids/{g['name']}.{ext}" for ext in ("csv", "exr", "png")}
+        assert all((out / rel).is_file() for rel in g["files"].values())
+
+
+def test_dark_grid_points_are_counted_and_warned(baked):
+    """The demo's 0.8 m work plane passes through furniture: its points inside a box read 0 lx
+    (shadowed from every light, as a light meter there would be). report.json counts them and
+    warns, since they set Emin, U0 and Ud to 0; the points are the ones inside a box's bounds
+    (here one inside box_3, one on its face)."""
+    from ies_bake import load_scene
+
+    out, report = baked
+    g = report["grids"][0]
+    assert g["name"] == "work_plane"
+    rows = list(csv.DictReader(io.StringIO((out / "grids" / "work_plane.csv").read_text())))
+    pts = np.array([[float(r[k]) for k in "xyz"] for r in rows])
+    dark = np.array([float(r["lux"]) == 0.0 for r in rows])
+    scene = load_scene(out / "demo_room.glb")
+    inside = np.zeros(len(rows), bool)
+    for inst in scene.instances:
+        if inst.name.startswith("box"):
+            p = inst.positions.astype(np.float64) + scene.origin
+            inside |= np.all((pts >= p.min(axis=0)) & (pts <= p.max(axis=0)), axis=1)     # faces included
+    assert inside.any() and np.array_equal(dark, inside)
+    assert g["points_dark"] == int(dark.sum()) and g["lux_min"] == 0.0 and g["u0"] == 0.0
+    lines = [w for w in report["warnings"] if w.startswith("grid 'work_plane'")]
+    assert len(lines) == 1 and f"{int(dark.sum())} of {len(rows)} points read 0 lx" in lines[0]
+    assert all(gr["points_dark"] == 0 for gr in report["grids"][1:])
+    assert not [w for w in report["warnings"] if w.startswith("grid 'desk'")]

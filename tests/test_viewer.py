@@ -285,3 +285,23 @@ def test_ctrl_c_stops_the_server_cleanly(tmp_path):
             p.wait()
     assert p.returncode == 0, err
     assert "Traceback" not in err and "stopped" in rest
+
+
+def test_cli_bake_with_bounces_offers_its_layers(tmp_path):
+    """The CLI streams each lightmap to disk during the bake (outputs.write.LightmapWriter), so the
+    results write_outputs sees hold no arrays: the viewer must still get the EXRs' direct and
+    indirect layers, each equal to the EXR's own channels."""
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "ies_bake.cli", "demo", "-o", str(out), "--texel-density", "4",
+                        "--samples", "1", "--bounces", "1", "--indirect-rays", "16", "--no-previews"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    m = json.loads((out / "viewer/manifest.json").read_text())
+    assert m["layers"] == ["direct", "indirect"]
+    for inst in m["instances"]:
+        assert set(inst["layers"]) == {"direct", "indirect"}
+        exr = viewer._read_channels(out / urllib.request.url2pathname(inst["exr"]))
+        for layer, url in inst["layers"].items():
+            img = ies_bake.read_exr(out / urllib.request.url2pathname(url))
+            for i, c in enumerate("RGB"):
+                assert np.array_equal(img.rgb[..., i], exr[f"{layer}.{c}"]), (inst["name"], layer, c)

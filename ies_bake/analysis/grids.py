@@ -94,20 +94,33 @@ class Grid:
     indirect_error_rms_rel: float | None = None
 
     def entry(self) -> dict:
-        """report.json ``grids[]`` entry: U0 = Emin / Eavg, Ud = Emin / Emax (0 when dark); with
-        bounces also ``lux_avg_direct``, ``lux_avg_indirect`` and ``indirect_error_rms_rel``."""
+        """report.json ``grids[]`` entry: U0 = Emin / Eavg, Ud = Emin / Emax (0 when dark),
+        ``points_dark`` the points reading exactly 0 lx (see :meth:`warning`); with bounces also
+        ``lux_avg_direct``, ``lux_avg_indirect`` and ``indirect_error_rms_rel``."""
         s, e = self.spec, self.lux
         avg, lo, hi = float(e.mean()), float(e.min()), float(e.max())
         out = {"name": s.name, "origin": list(s.origin), "u": list(s.u), "v": list(s.v),
                "normal": list(s.normal), "spacing": list(s.spacing), "rows": s.rows, "cols": s.cols,
                "lux_avg": avg, "lux_min": lo, "lux_max": hi,
                "u0": lo / avg if avg > 0 else 0.0, "ud": lo / hi if hi > 0 else 0.0,
-               "light": "direct" if self.indirect is None else "direct+indirect"}
+               "light": "direct" if self.indirect is None else "direct+indirect",
+               "points_dark": int(np.count_nonzero(e == 0.0))}
         if self.indirect is not None:
             out.update(lux_avg_direct=float(illuminance(self.direct).mean()),
                        lux_avg_indirect=float(illuminance(self.indirect).mean()),
                        indirect_error_rms_rel=self.indirect_error_rms_rel)
         return out
+
+
+    def warning(self) -> str | None:
+        """A line for report.json ``warnings`` when some points read exactly 0 lx while the grid
+        is lit: typically points inside furniture or under a solid object (a light meter there
+        reads 0), which set Emin, U0 and Ud to 0. They stay in the statistics, as measured."""
+        dark = int(np.count_nonzero(self.lux == 0.0))
+        if not dark or not float(self.lux.max()) > 0:
+            return None
+        return (f"grid {self.spec.name!r}: {dark} of {self.lux.size} points read 0 lx (inside or under solid "
+                "geometry?), which sets its Emin, U0 and Ud to 0; move or resize the grid to leave them out")
 
 
 class GridGather:

@@ -69,16 +69,23 @@ def polar_svg(profile, size: int = 180) -> str:
 def luminaire_schedule(scene) -> list[dict]:
     """Per profile used by a light: label, count, flux (lm), peak (cd), beam angle (deg)."""
     from ..photometry.report import describe
+    from ..scene.groups import profile_label
 
     counts: dict[int, int] = {}
+    first: dict[int, object] = {}
     for light in getattr(scene, "lights", []):
         counts[light.profile_key] = counts.get(light.profile_key, 0) + 1
+        first.setdefault(light.profile_key, light)
+    doc = getattr(getattr(scene, "asset", None), "json", None) or {}
     rows = []
     for key, prof in enumerate(getattr(scene, "profiles", [])):
         if key not in counts:
             continue
         d = describe(prof)
-        rows.append({"profile": os.path.basename(prof.path) if prof.path else f"profile {key}", "count": counts[key],
+        # the name --light-groups by-profile gives it: the file's stem, else the EXT_lights_ies
+        # entry's name (an embedded profile's label is only "bufferView N")
+        label = profile_label(doc, first[key]) or (os.path.basename(prof.path) if prof.path else None)
+        rows.append({"profile": label or f"profile {key}", "count": counts[key],
                      "flux_lm": d["total_flux_lm"], "peak_cd": d["peak_cd"], "beam_deg": d["beam_angle_deg"],
                      "svg": polar_svg(prof)})
     return rows

@@ -212,9 +212,11 @@ def _ticks(scale: str, vmin: float, vmax: float) -> list[float]:
     return [vmin + (vmax - vmin) * k / 4 for k in range(5)]
 
 
-def lux_png(name: str, rgb, coverage) -> bytes:
+def lux_png(name: str, rgb, coverage, *, avg: float | None = None) -> bytes:
     """The false-colour illuminance map (640 x 480 px): the lightmap in 'inferno' (uncovered
-    texels grey), a colour bar with lux labels, and min / mean / max lux in the title."""
+    texels grey), a colour bar with lux labels, and min / avg / max lux in the title. ``avg`` :
+    the surface's area-weighted average (the report's ``lux_avg``); without it the title shows
+    the plain mean over covered texels, labelled "mean"."""
     from PIL import Image, ImageDraw, ImageFont
 
     rgb, coverage = _check(rgb, coverage)
@@ -258,17 +260,20 @@ def lux_png(name: str, rgb, coverage) -> bytes:
         draw.line((bx + bw, y, bx + bw + 4, y), fill=(0, 0, 0))
         draw.text((bx + bw + 7, y), f"{v:.4g}", fill=(0, 0, 0), font=font, anchor="lm")
     draw.text((bx + bw // 2, by - 6), "lx", fill=(0, 0, 0), font=font, anchor="ms")
-    title = f"{name}: min {lo:.4g} / mean {mean:.4g} / max {hi:.4g} lx ({scale} scale)"
+    middle = f"mean {mean:.4g}" if avg is None else f"avg {avg:.4g}"
+    title = f"{name}: min {lo:.4g} / {middle} / max {hi:.4g} lx ({scale} scale)"
     draw.text((_LUX_SIZE[0] // 2, 14), title, fill=(0, 0, 0), font=font, anchor="mm")
     return _png(canvas, _LUX_ZLIB)
 
 
-def write_previews(out_dir, name: str, rgb, coverage, *, names: tuple[str, str] | None = None) -> list[Path]:
+def write_previews(out_dir, name: str, rgb, coverage, *, names: tuple[str, str] | None = None,
+                   avg: float | None = None) -> list[Path]:
     """Write ``<name>.png`` (tone-mapped, one pixel per texel) and ``<name>.lux.png``
     (false-colour illuminance in lux with a colour bar, 640 x 480 px) into ``out_dir``, or the
     two file names given as ``names``.
 
     rgb : (H, W, 3) float32 irradiance, lux per channel; coverage : (H, W) float32 in [0, 1].
+    avg : the area-weighted average lux for the false-colour title (see :func:`lux_png`).
     Returns the two paths. Both files are written atomically (:mod:`ies_bake.atomic`).
     """
     rgb, coverage = _check(rgb, coverage)
@@ -277,5 +282,5 @@ def write_previews(out_dir, name: str, rgb, coverage, *, names: tuple[str, str] 
     png_name, lux_name = names or (f"{name}.png", f"{name}.lux.png")
     png, lux = out_dir / check_name(png_name), out_dir / check_name(lux_name)
     atomic.write_bytes(png, tonemap_png(rgb, coverage))
-    atomic.write_bytes(lux, lux_png(name, rgb, coverage))
+    atomic.write_bytes(lux, lux_png(name, rgb, coverage, avg=avg))
     return [png, lux]

@@ -99,11 +99,13 @@ def _write_instance(folder: Path, names: tuple[str, str, str], r, settings, info
     # it, the two previews are independent and each runs on one core (numpy's passes and zlib
     # release the GIL): together they took 0.076 s instead of 0.113 s for the room's map.
     if settings.previews:
+        # the title's average is the report's, weighted by world area (not the texels' mean)
+        avg = (r.stats or {}).get("lux_avg")
         if split_previews:
             tone, false_colour = _both(lambda: tonemap_png(r.irradiance, r.coverage),
-                                       lambda: lux_png(r.name, r.irradiance, r.coverage))
+                                       lambda: lux_png(r.name, r.irradiance, r.coverage, avg=avg))
         else:
-            tone, false_colour = tonemap_png(r.irradiance, r.coverage), lux_png(r.name, r.irradiance, r.coverage)
+            tone, false_colour = tonemap_png(r.irradiance, r.coverage), lux_png(r.name, r.irradiance, r.coverage, avg=avg)
         atomic.write_bytes(folder / png, tone)
         atomic.write_bytes(folder / lux, false_colour)
     return te - t, time.perf_counter() - te
@@ -144,6 +146,7 @@ class LightmapWriter:
         self.spill: Path | None = None
         self.files: dict[str, tuple[str, str, str]] = {}     # instance name -> spilled file names
         self.written: list[str] = []                          # every instance streamed, in order
+        self.layers: dict[str, tuple[str, ...]] = {}          # instance name -> its EXR's extra layers
         self.seconds = {"exr": 0.0, "previews": 0.0}         # spent writing during the bake
 
     def __enter__(self) -> "LightmapWriter":
@@ -175,6 +178,7 @@ class LightmapWriter:
             raise OSError(e.errno, e.strerror or str(e), where) from None
         self.files[r.name] = names
         self.written.append(r.name)
+        self.layers[r.name] = tuple(r.layers or {})      # the result handed back holds no arrays
         self.seconds["exr"] += te
         self.seconds["previews"] += tp
         return InstanceResult(r.name, r.node, r.width, r.height, None, None, r.stats, {})
@@ -218,9 +222,10 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None,
     if asset is not None:
         stem = scene_name or (Path(scene.path).stem if scene.path else "scene")
         gltf_name = baked_stem(stem) + ".gltf"
-    from ..analysis.files import analysis_files
+    from ..analysis.files import GRIDS_DIR, REPORT_HTML, analysis_files
 
-    extra = {**analysis_files(result), **dict(extra or {})}     # grids/, report.html
+    analysis = analysis_files(result)                             # grids/, report.html
+    extra = {**analysis, **dict(extra or {})}
     taken = [REPORT, MARKER, *extra]
     if gltf_name:
         taken += [gltf_name, gltf_name[:-5] + ".bin"]
@@ -264,7 +269,14 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None,
         written = {"scene": getattr(scene, "path", None), "folder": str(out),
                    "exr": [str(out / f[0]) for f in plan],
                    "previews": [str(out / p) for f in plan for p in f[1:]] if settings.previews else [],
-                   "gltf": None, "copied": [], "report": str(out / REPORT)}
+                   "gltf": None, "copied": [], "report": str(out / REPORT),
+                   "report_html": str(out / REPORT_HTML) if REPORT_HTML in analysis else None,
+                   "grids": [str(out / rel) for rel in analysis if rel.startswith(GRIDS_DIR + "/")]}
+        if report.get("grids"):
+            # each grid's files, relative to OUT as the instances' "exr" (analysis.files names them)
+            report["grids"] = [{**g, "files": {ext: f"{GRIDS_DIR}/{g['name']}.{ext}" for ext in ("csv", "exr", "png")
+                                               if f"{GRIDS_DIR}/{g['name']}.{ext}" in analysis}}
+                               for g in report["grids"]]
         if gltf_name:
             t = time.perf_counter()
             files = write_baked_gltf(asset, stage / gltf_name, {
@@ -278,9 +290,12 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None,
             from .viewer import write_viewer
 
             t = time.perf_counter()
-            if any(r.layers for r in result.instances):
-                report["layers"] = sorted({name for r in result.instances for name in r.layers
-                                           if not name.startswith("group.")})     # groups: light_groups
+            # the layers in the EXRs: a streamed result (LightmapWriter) no longer holds its arrays
+            names = {name for r in result.instances for name in (r.layers or {})}
+            if streamed is not None:
+                names.update(n for r in result.instances for n in streamed.layers.get(r.name, ()))
+            if names:
+                report["layers"] = sorted(n for n in names if not n.startswith("group."))   # groups: light_groups
             pages = write_viewer(stage, {**report, "outputs": written})
             written["viewer"] = [str(out / Path(p).relative_to(stage)) for p in pages]
             times["viewer"] = time.perf_counter() - t

@@ -514,6 +514,37 @@ def format_ldt(profile: IESProfile) -> str:
     return "\r\n".join(out) + "\r\n"
 
 
+def ldt_losses(profile: IESProfile) -> list[str]:
+    """What :func:`format_ldt` cannot carry from ``profile`` into EULUMDAT, one line each (for the
+    converter to print): a C360 plane that differs from C0 (EULUMDAT's planes stop short of
+    360), a TILT table, absolute photometry (written as one lamp set of the table's own flux), and
+    a light output ratio above 100 % (the table holds more flux than the stated lamps emit)."""
+    p = profile
+    out = []
+    if p.eulumdat is not None:       # read from EULUMDAT: the same fields go back out
+        return out
+    h = np.asarray(p.horizontal_angles, dtype=np.float64)
+    if p.symmetry == "none" and h.size > 1 and h[-1] - h[0] > 360.0 - ANGLE_TOL:
+        seam = float(np.max(np.abs(np.asarray(p.candela)[-1] - np.asarray(p.candela)[0]))) * p.scale
+        if seam > 0.0:
+            out.append(f"the C{h[-1]:g} plane is not written (EULUMDAT planes end before 360); it differs "
+                       f"from C{h[0]:g} by up to {seam:g} cd, so reading the .ldt back gives C{h[-1]:g} = C{h[0]:g}")
+    if p.tilt_data is not None or str(p.tilt).upper() not in ("NONE", ""):
+        out.append(f"TILT={p.tilt} is not written: EULUMDAT has no tilt table (the intensities are "
+                   "those at the lamp's test orientation)")
+    flux = float(p.total_flux())
+    if p.absolute_photometry or not (p.n_lamps > 0 and p.lumens_per_lamp > 0):
+        out.append(f"absolute photometry (lumens per lamp -1) is written as one lamp set of the table's "
+                   f"flux, {flux:.6g} lm, with LORL 100 %: the intensities are kept, the file reads back as "
+                   "relative photometry")
+    else:
+        lorl = flux / float(p.n_lamps * p.lumens_per_lamp) * 100.0
+        if lorl > 100.0 + 1e-9:
+            out.append(f"LORL {lorl:.4g} %: the table holds more flux ({flux:.6g} lm) than its lamps' stated "
+                       f"{p.n_lamps * p.lumens_per_lamp:g} lm; written as found")
+    return out
+
+
 def write_ldt(profile: IESProfile, path) -> None:
     """Write :func:`format_ldt` of ``profile`` to ``path`` atomically (Windows-1252, as EULUMDAT tools expect)."""
     atomic.write_bytes(path, format_ldt(profile).encode("cp1252", errors="replace"))

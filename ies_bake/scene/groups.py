@@ -120,7 +120,7 @@ def check_groups(scene, groups: LightGroups, settings, sizes=()) -> None:
                         "groups, lower --resolution / --texel-density or raise --max-lightmap-mb")
 
 
-def _profile_label(doc: dict, light) -> str | None:
+def profile_label(doc: dict, light) -> str | None:
     """A profile's group name before sanitising: the stem of its file (EXT_lights_ies ``uri``),
     else the EXT_lights_ies entry's ``name``, else the profile's own label."""
     ext = (doc.get("extensions") or {}).get("EXT_lights_ies") if isinstance(doc, dict) else None
@@ -156,7 +156,7 @@ def light_groups(scene, mode: str | None) -> LightGroups | None:
                 key = (UNGROUPED,)          # never the same group as a light whose extras say "ungrouped"
         elif mode == "by-profile":
             key = l.profile_key
-            raw = _profile_label(doc, l)
+            raw = profile_label(doc, l)
         else:
             key = l.node if l.node >= 0 else ("light", l.name)
             node = nodes[l.node] if isinstance(nodes, list) and 0 <= l.node < len(nodes) else None
