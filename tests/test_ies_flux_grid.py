@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from ies_bake.photometry import ProfileGrid, direction_from_octahedral, isotropic_profile, light_from_photometric, make_profile, octahedral_from_direction, read_ies
+from thread_helpers import run_on_threads
 from test_ies_support import (
     SYMMETRY_CASES,
     oracle_flux,
@@ -309,8 +310,6 @@ def test_grids_are_kept_by_table_content():
 
 
 def test_grid_memo_is_bounded_and_safe_across_threads(monkeypatch):
-    import threading
-
     from ies_bake.memo import BoundedMemo
     from ies_bake.photometry import profile as profile_module
 
@@ -320,21 +319,12 @@ def test_grid_memo_is_bounded_and_safe_across_threads(monkeypatch):
     for k in range(12):
         p = make_profile(base.vertical_angles, base.horizontal_angles, base.candela * (1.0 + k))
         profiles.append(p)
-    errors = []
 
     def work(offset):
-        try:
-            for i in range(40):
-                p = profiles[(i + offset) % len(profiles)]
-                g = p.to_grid(16)
-                assert np.array_equal(g.values, _node_intensity(p, 16))
-        except BaseException as e:   # reported below, on the test's thread
-            errors.append(e)
+        for i in range(40):
+            p = profiles[(i + offset) % len(profiles)]
+            g = p.to_grid(16)
+            assert np.array_equal(g.values, _node_intensity(p, 16))
 
-    threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    assert not errors, errors
+    run_on_threads(work)
     assert len(profile_module.GRIDS) <= 3

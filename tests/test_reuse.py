@@ -8,12 +8,12 @@ would differ from the cold bake."""
 from __future__ import annotations
 
 import sys
-import threading
 
 import numpy as np
 import pytest
 
 from bake_helpers import instance, light, scene
+from thread_helpers import run_on_threads
 from ies_bake import BakeSettings, bake, reuse
 from ies_bake.memo import BoundedMemo
 from ies_bake.photometry import isotropic_profile, make_profile
@@ -204,25 +204,16 @@ def test_memo_values_are_read_only():
 
 def test_memo_is_consistent_across_threads():
     m = BoundedMemo(8, 8 * 64)
-    errors = []
 
     def work(offset):
-        try:
-            for i in range(400):
-                k = (i + offset) % 20
-                v = m.get(k)
-                if v is None:
-                    m.put(k, np.full(64, k, np.uint8))
-                else:
-                    assert v.shape == (64,) and int(v[0]) == k
-                assert m.nbytes <= 8 * 64 and len(m) <= 8
-        except BaseException as e:      # reported on the test's thread
-            errors.append(e)
+        for i in range(400):
+            k = (i + offset) % 20
+            v = m.get(k)
+            if v is None:
+                m.put(k, np.full(64, k, np.uint8))
+            else:
+                assert v.shape == (64,) and int(v[0]) == k
+            assert m.nbytes <= 8 * 64 and len(m) <= 8
 
-    threads = [threading.Thread(target=work, args=(k,)) for k in range(4)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    assert not errors, errors
+    run_on_threads(work)
     assert m.nbytes == 64 * len(m)
