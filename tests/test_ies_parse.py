@@ -502,3 +502,24 @@ def test_label_lines_that_merely_mention_ies_are_not_version_lines():
     p = read_ies(ies_text(version="IES LM63 PHOTOMETRIC REPORT 17", record2="1 0.9 10"))
     assert p.version == "LM-63-1986" and p.labels[0] == "IES LM63 PHOTOMETRIC REPORT 17"
     assert p.scale == pytest.approx(0.9)  # 1986: the ballast-lamp factor applies
+
+
+def test_a_keyword_of_very_many_more_lines(tmp_path):
+    """100,000 [MORE] lines join into one value (each kept, in order); joining them one line at a
+    time was quadratic and never finished on a 6 MB header. The text summary shows 20 lines of
+    it and says how many more there are; --json keeps every one."""
+    from ies_bake.photometry.report import describe, format_text
+
+    n = 100_000
+    head = ["IESNA:LM-63-2002", "[TEST] first", *(f"[MORE] part {i}" for i in range(n)), "[LUMCAT] X1"]
+    body = ["TILT=NONE", "1 -1 1 3 1 1 2 0 0 0", "1 1 10", "0 45 90", "0", "300 250 100"]
+    path = tmp_path / "many.ies"
+    path.write_text("\n".join(head + body) + "\n")
+    p = read_ies(path)
+    assert p.keywords[0][0] == "TEST" and p.keywords[1] == ("LUMCAT", "X1")
+    parts = p.keywords[0][1].split("\n")
+    assert len(parts) == n + 1 and parts[0] == "first" and parts[-1] == f"part {n - 1}"
+    assert parts[1:] == [f"part {i}" for i in range(n)]
+    text = format_text(describe(p))
+    assert "[TEST] first" in text and "part 18" in text and "part 19\n" not in text
+    assert f"... {n + 1 - 20:,} more [MORE] lines" in text and len(text) < 20_000

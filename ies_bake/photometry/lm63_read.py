@@ -220,7 +220,9 @@ def _parse(data: bytes, path, max_values: int = DEFAULT_MAX_IES_VALUES) -> IESPr
     warnings += vwarn
     if version is None:
         version = "LM-63-1986"  # no version line: the first line is already a label
-    keywords: list[tuple[str, str]] = []
+    # (name, value parts): [MORE] lines append a part, joined once at the end (joining on every
+    # line made a header of many [MORE] lines quadratic: 200,000 of them took minutes)
+    keywords: list[tuple[str, list[str]]] = []
     labels: list[str] = []
     tilt_index = None
     n_lines = 1  # the first line, already read
@@ -235,14 +237,15 @@ def _parse(data: bytes, path, max_values: int = DEFAULT_MAX_IES_VALUES) -> IESPr
             kw, value = k.group(1).strip(), k.group(2).strip()
             if kw.upper() == "MORE":
                 if keywords:
-                    keywords[-1] = (keywords[-1][0], keywords[-1][1] + "\n" + value)
+                    keywords[-1][1].append(value)
                 else:
                     warnings.append(f"line {idx + 1}: [MORE] before any keyword, kept as a label")
                     labels.append(value)
             else:
-                keywords.append((kw, value))
+                keywords.append((kw, [value]))
         elif line.strip():
             labels.append(line.strip())
+    keywords = [(kw, "\n".join(parts)) for kw, parts in keywords]
     if tilt_index is None:
         last = n_lines - (1 if text.endswith("\n") else 0)
         raise IESParseError(path, last, "no TILT= line: the header must end with TILT=NONE, "

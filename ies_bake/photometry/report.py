@@ -30,6 +30,10 @@ __all__ = ["describe", "format_text", "plot_polar", "polar_figure", "plane_curve
 _STEP_DEG = 0.1  # sampling step of the plane curves
 
 
+#: Lines per keyword value (and labels) and characters per line that the text summary shows.
+_TEXT_LINES = 20
+_TEXT_WIDTH = 200
+
 def _plane_names(ptype: str) -> tuple[str, str]:
     if ptype == "C":
         return "C0-C180", "C90-C270"
@@ -218,13 +222,19 @@ def format_text(desc: dict) -> str:
     ]
     if d["labels"]:
         lines.append("Labels:")
-        lines += [f"  {label}" for label in d["labels"]]
+        lines += [f"  {label[:_TEXT_WIDTH]}" for label in d["labels"][:_TEXT_LINES]]
+        if len(d["labels"]) > _TEXT_LINES:
+            lines.append(f"  ... {len(d['labels']) - _TEXT_LINES:,} more labels (--json has them all)")
     if d["keywords"]:
         lines.append("Keywords:")
         for kw, value in d["keywords"]:
+            # a screenful at most per keyword: --json has every line of every value
             parts = value.split("\n")
-            lines.append(f"  [{kw}] {parts[0]}".rstrip())
-            lines += [f"  {' ' * (len(kw) + 2)} {part}".rstrip() for part in parts[1:]]
+            shown = [p[:_TEXT_WIDTH] for p in parts[:_TEXT_LINES]]
+            lines.append(f"  [{kw}] {shown[0]}".rstrip())
+            lines += [f"  {' ' * (len(kw) + 2)} {part}".rstrip() for part in shown[1:]]
+            if len(parts) > _TEXT_LINES:
+                lines.append(f"  {' ' * (len(kw) + 2)} ... {len(parts) - _TEXT_LINES:,} more [MORE] lines")
     if d["warnings"]:
         lines.append("Warnings:")
         lines += [f"  - {w}" for w in d["warnings"]]
