@@ -34,6 +34,9 @@ from pathlib import Path
 def _child_env(checkout: Path) -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(checkout)
+    # cold bakes, each computing its whole geometry pass (export IES_BAKE_GEOMETRY_CACHE=1 to
+    # time re-bakes that take it from ies_bake.reuse's disk cache instead)
+    env.setdefault("IES_BAKE_GEOMETRY_CACHE", "0")
     env.pop("PYTHONDONTWRITEBYTECODE", None)      # an installed package has its bytecode
     return env
 

@@ -159,9 +159,11 @@ def peak_rss_mib() -> float:
 def child_env(pocl_cache: str | None = None, program_cache: str | None = None) -> dict:
     """This process's environment for a child: the checkout first on PYTHONPATH; ``pocl_cache``
     as POCL_CACHE_DIR and ``program_cache`` as IES_BAKE_CACHE_DIR (ies_bake's binary cache of
-    built programs) where given."""
+    built programs) where given. Children bake cold (ies_bake.reuse's disk cache off) unless the
+    caller's environment sets IES_BAKE_GEOMETRY_CACHE."""
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(REPO)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    env.setdefault("IES_BAKE_GEOMETRY_CACHE", "0")
     if pocl_cache is not None:
         env["POCL_CACHE_DIR"] = pocl_cache
     if program_cache is not None:

@@ -167,9 +167,12 @@ class Lightmap:
             return
 
         def areas():
+            found = reuse.load(key) if key is not None else None       # from disk: off the main thread
+            if found is not None:
+                return found.copy()
             a = texel_areas(self.inst, self.W, self.H)
             if key is not None:
-                reuse.MEMO.put(key, a.copy())
+                reuse.keep(key, a.copy())
             return a
 
         self.areas_job = helper.submit(areas)
@@ -225,8 +228,9 @@ def bake_band(run: TileRun, tex, lm: Lightmap, rows: tuple[int, int] | None = No
     s = run.settings
     key = kept = record = None
     if rows is not None and run.geometry is not None and s.inside_rays > 0 and run.vis is not None:
-        key = reuse.inside_key(run.geometry, lm.index, lm.W, lm.H, s.samples, rows, s.inside_rays, s.device)
-        kept = reuse.MEMO.get(key)
+        key = reuse.inside_key(run.geometry, lm.index, lm.W, lm.H, s.samples, rows, s.inside_rays,
+                               reuse.device_label(run.backend))
+        kept = reuse.load(key)
         if kept is not None and kept.shape[0] != tex.pixel.shape[0]:
             kept = None     # cannot happen for equal keys; a mismatch is recomputed, never used
         if kept is None:
@@ -234,7 +238,7 @@ def bake_band(run: TileRun, tex, lm: Lightmap, rows: tuple[int, int] | None = No
     for a, b, starts in spans:
         _bake_tile(run, tex, a, b, starts, lm, None if kept is None else kept[a:b], record)
     if record is not None:
-        reuse.MEMO.put(key, record)
+        reuse.keep(key, record)
 
 
 def finish_lightmap(run: TileRun, lm: Lightmap, areas=None) -> InstanceResult:

@@ -1,4 +1,4 @@
-"""Light-independent results of a bake, kept for re-bakes of the same geometry in this process.
+"""Light-independent results of a bake, kept for re-bakes of the same geometry.
 
 A lighting designer, an editor or an engine re-bakes one scene after editing its lights. Two of the
 bake's results depend on the geometry alone, never on a light:
@@ -19,32 +19,55 @@ map size, the samples per texel and the band's rows (raster.Rasterizer.rows); th
 depend on how the band is split into tiles (each sample's rays are its own), so a re-bake with
 more lights (smaller tiles) reuses them too. Anything else misses and is computed as usual.
 
-Memory: at most :data:`MAX_BYTES` (oldest first out); :func:`clear` drops everything, and
-``set_enabled(False)`` turns reuse off for this process (every bake then computes everything, as
-the benchmarks' cold figures need).
+Where they are kept:
+
+* in this process (:data:`MEMO`, at most :data:`MAX_BYTES`, oldest first out);
+* on disk, so that the next ``ies-bake`` process re-baking the scene reuses them too:
+  ``<cache>/geometry/<sha256>.bin`` beside the kernel cache (device.program_cache.cache_dir:
+  ``$IES_BAKE_CACHE_DIR``, else ``~/.cache/ies_bake``), at most :data:`MAX_DISK_BYTES` (oldest
+  files removed first). The file name digests the key, this ies_bake's own source files and the
+  numpy and embreex versions, so another version never reads an entry; each file carries the
+  sha256 of its payload (checked_file), its dtype and shape, and is written atomically; a damaged
+  or unreadable file is a miss, an unwritable folder only costs the next bake the work.
+  ``IES_BAKE_GEOMETRY_CACHE=0`` leaves the disk out.
+
+:func:`clear` drops what this process holds; ``set_enabled(False)`` turns reuse off for this
+process, memory and disk (every bake then computes everything, as the benchmarks' cold figures
+and the tests need).
 """
 from __future__ import annotations
 
 import hashlib
+import json
+import os
+from pathlib import Path
+import zlib
 
 import numpy as np
 
+from .checked_file import discard, read_checked, write_checked
 from .memo import BoundedMemo
 
-#: Bytes of kept results (a 1024^2 map's areas are 8 MB, its masks about 1 MB).
+#: Bytes of kept results in memory (a 1024^2 map's areas are 8 MB, its masks about 1 MB).
 MAX_BYTES = 128 << 20
 MEMO = BoundedMemo(4096, MAX_BYTES)
+#: Bytes of kept results on disk (compressed: the room's 1024^2 areas take 0.3 MB).
+MAX_DISK_BYTES = 256 << 20
+#: Environment variable: "0" (or "off", "no", "false") keeps results in memory only.
+DISK_ENV = "IES_BAKE_GEOMETRY_CACHE"
+MAGIC = b"IESBAKE-GEOMETRY-1\n"
 _ENABLED = True
+_CODE: bytes | None = None
 
 
 def clear() -> None:
-    """Forget every kept result (the memory goes back; later bakes compute them again)."""
+    """Forget every result kept in this process (the memory goes back; the disk cache stays)."""
     MEMO.clear()
 
 
 def set_enabled(flag: bool) -> bool:
     """Keep and reuse results (True, the default) or not, for bakes started from now on in this
-    process; turning it off also forgets what was kept. Returns the previous setting."""
+    process; turning it off also forgets what was kept in memory. Returns the previous setting."""
     global _ENABLED
     previous, _ENABLED = _ENABLED, bool(flag)
     if not _ENABLED:
@@ -70,11 +93,150 @@ def geometry_key(scene) -> bytes:
     return h.digest()
 
 
+def device_label(backend) -> str:
+    """What of ``backend``'s device can change a ray's float32 arithmetic (platform, device,
+    driver), not how its program was loaded."""
+    d = dict(getattr(backend, "description", {}) or {})
+    d.pop("program", None)
+    return json.dumps(d, sort_keys=True, default=str)
+
+
 def areas_key(geometry: bytes, index: int, width: int, height: int) -> tuple:
-    return ("areas", geometry, int(index), int(width), int(height))
+    return ("areas", geometry.hex(), int(index), int(width), int(height))
 
 
 def inside_key(geometry: bytes, index: int, width: int, height: int, samples: int, rows: tuple[int, int],
                inside_rays: int, device: str) -> tuple:
-    return ("inside", geometry, int(index), int(width), int(height), int(samples), int(rows[0]), int(rows[1]),
+    return ("inside", geometry.hex(), int(index), int(width), int(height), int(samples), int(rows[0]), int(rows[1]),
             int(inside_rays), str(device))
+
+
+def load(key: tuple) -> np.ndarray | None:
+    """The result kept under ``key`` (read-only), from memory or else from disk; None on a miss."""
+    hit = MEMO.get(key)
+    if hit is not None:
+        return hit
+    path = _path(key)
+    payload = read_checked(path, MAGIC) if path is not None else None
+    value = _decode(payload) if payload is not None else None
+    if payload is not None and value is None:
+        discard(path)
+    if value is None:
+        return None
+    try:
+        os.utime(path)          # recently used: the last to be pruned
+    except OSError:
+        pass
+    return MEMO.put(key, value)
+
+
+def keep(key: tuple, value: np.ndarray) -> None:
+    """Keep ``value`` (bool or float64; made read-only, so pass a copy of an array still in use)
+    under ``key``, in memory and on disk."""
+    MEMO.put(key, value)
+    path = _path(key)
+    if path is None:
+        return
+    try:
+        write_checked(path, MAGIC, _encode(value))
+        _prune(path.parent)
+    except OSError:          # a read-only or full cache folder: the next bake computes it again
+        pass
+
+
+# -- the disk side ------------------------------------------------------------------------------
+
+def _disk_on() -> bool:
+    return os.environ.get(DISK_ENV, "1").strip().lower() not in ("0", "off", "no", "false")
+
+
+def _code_version() -> bytes:
+    """Digest of this ies_bake's source files (``*.py``, ``*.cl``) and the numpy and embreex
+    versions: an entry written by other code is never read."""
+    global _CODE
+    if _CODE is None:
+        h = hashlib.sha256(b"ies_bake geometry cache 1")
+        root = Path(__file__).resolve().parent
+        from .device.runner import kernel_dir
+
+        files = sorted(root.rglob("*.py")) + sorted(Path(kernel_dir()).glob("*.cl"))
+        for f in files:
+            h.update(f.name.encode() + b"\0")
+            try:
+                h.update(f.read_bytes())
+            except OSError:
+                h.update(b"?")
+        try:
+            import embreex
+            h.update(str(getattr(embreex, "__version__", "?")).encode())
+        except ImportError:
+            h.update(b"no embreex")
+        h.update(np.__version__.encode())
+        _CODE = h.digest()
+    return _CODE
+
+
+def _path(key: tuple) -> Path | None:
+    if not (_ENABLED and _disk_on()):
+        return None
+    from .device.program_cache import cache_dir
+
+    base = cache_dir()
+    if base is None:
+        return None
+    name = hashlib.sha256(_code_version() + json.dumps(key).encode()).hexdigest()
+    return base / "geometry" / f"{name}.bin"
+
+
+def _encode(value: np.ndarray) -> bytes:
+    a = np.ascontiguousarray(value)
+    if a.dtype == np.bool_:
+        body, dtype = np.packbits(a.reshape(-1)).tobytes(), "bool"
+    elif a.dtype == np.float64:
+        body, dtype = a.astype("<f8", copy=False).tobytes(), "<f8"
+    else:
+        raise TypeError(f"reuse keeps bool or float64 arrays, not {a.dtype}")
+    head = json.dumps({"dtype": dtype, "shape": list(a.shape)}).encode()
+    return len(head).to_bytes(4, "little") + head + zlib.compress(body, 1)
+
+
+def _decode(payload: bytes) -> np.ndarray | None:
+    """The array ``_encode`` wrote, or None for anything else."""
+    try:
+        n = int.from_bytes(payload[:4], "little")
+        head = json.loads(payload[4:4 + n])
+        shape = tuple(int(x) for x in head["shape"])
+        count = int(np.prod(shape, dtype=np.int64))
+        if count < 0 or any(x < 0 for x in shape) or count > 1 << 31:
+            return None
+        # bounded: a bool mask packs 8 to a byte, float64 is 8 bytes a value
+        inflate = zlib.decompressobj()
+        body = inflate.decompress(payload[4 + n:], 8 * count + 8)
+        if not inflate.eof or inflate.unconsumed_tail or inflate.unused_data:
+            return None             # truncated (no end of stream and checksum), or more than written
+        if head["dtype"] == "bool":
+            if len(body) != (count + 7) // 8:
+                return None
+            return np.unpackbits(np.frombuffer(body, np.uint8), count=count).astype(bool).reshape(shape)
+        if head["dtype"] == "<f8" and len(body) == 8 * count:
+            return np.frombuffer(body, "<f8").astype(np.float64).reshape(shape)
+    except (ValueError, KeyError, TypeError, zlib.error, json.JSONDecodeError):
+        return None
+    return None
+
+
+def _prune(folder: Path) -> None:
+    """Remove the oldest files until the folder holds at most MAX_DISK_BYTES."""
+    files = []
+    for p in folder.glob("*.bin"):
+        try:
+            st = p.stat()
+        except OSError:
+            continue
+        files.append((st.st_mtime, st.st_size, p))
+    total = sum(size for _, size, _ in files)
+    for _, size, p in sorted(files):
+        if total <= MAX_DISK_BYTES:
+            break
+        discard(p)
+        total -= size

@@ -52,13 +52,16 @@ def private_program_cache(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(autouse=True)
-def cold_bakes(request):
-    """Every bake computes its whole geometry pass: the tests compare the work bakes do (rays,
-    counters) from bake to bake, which re-bakes of the same geometry would skip (ies_bake.reuse).
-    tests/test_reuse.py turns reuse on for its own tests."""
+def cold_bakes(request, monkeypatch):
+    """Every bake computes its whole geometry pass, in this process and in the CLI processes a
+    test starts: the tests compare the work bakes do (rays, counters) from bake to bake, which
+    re-bakes of the same geometry would skip (ies_bake.reuse). Tests marked ``reuse``
+    (tests/test_reuse.py) have it on, the disk cache in the session's private cache folder."""
     from ies_bake import reuse
 
-    previous = reuse.set_enabled(request.node.get_closest_marker("reuse") is not None)
+    on = request.node.get_closest_marker("reuse") is not None
+    monkeypatch.setenv(reuse.DISK_ENV, "1" if on else "0")
+    previous = reuse.set_enabled(on)
     yield
     reuse.set_enabled(previous)
     reuse.clear()

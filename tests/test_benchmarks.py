@@ -232,6 +232,12 @@ def test_process_split(run):
     assert all(r["device"] == "numpy" for r in n["numpy_runs"])
     assert s["room_process_seconds"] == p["wall_seconds"] and s["room_write_seconds"] == sp["write"]
     assert p["idle_before_each_seconds"] == SMOKE.process_idle_s
+    # cold runs compute the whole geometry pass; the re-bakes read all of it from the disk cache
+    assert all(r["inside_samples_reused"] == 0 for r in p["runs"])
+    rb = p["rebake"]
+    assert rb["runs"] and all(r["inside_samples_reused"] == r["samples"] > 0 for r in rb["runs"])
+    assert all(r["rays"] == p["runs"][0]["rays"] for r in rb["runs"])
+    assert s["room_rebake_process_seconds"] == rb["wall_seconds"]
 
 
 def test_process_runs_idle_before_each_timed_bake(tmp_path, monkeypatch):

@@ -37,11 +37,6 @@ def _scene(box_x=0.0, lights=None):
     return scene([floor, cube], lights)
 
 
-def _cold(sc, settings):
-    reuse.clear()
-    return bake(sc, settings, progress=False)
-
-
 def _same(a, b):
     for x, y in zip(a.instances, b.instances, strict=True):
         assert np.array_equal(x.irradiance, y.irradiance), x.name
@@ -54,11 +49,21 @@ pytestmark = pytest.mark.reuse       # conftest.cold_bakes leaves reuse on for t
 
 
 @pytest.fixture(autouse=True)
-def _empty_memo():
+def _empty_memo(tmp_path, monkeypatch):
+    """Nothing kept in memory, and a disk cache of this test's own ($IES_BAKE_CACHE_DIR/geometry)."""
     assert reuse.enabled()
+    monkeypatch.setenv("IES_BAKE_CACHE_DIR", str(tmp_path / "cache"))
     reuse.clear()
     yield
     reuse.clear()
+
+
+def _cold(sc, settings):
+    """A bake of ``sc`` that computes everything (nothing in memory, the disk cache left out)."""
+    reuse.clear()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv(reuse.DISK_ENV, "0")
+        return bake(sc, settings, progress=False)
 
 
 def test_rebake_reuses_the_geometry_pass_exactly():
@@ -217,3 +222,117 @@ def test_memo_is_consistent_across_threads():
 
     run_on_threads(work)
     assert m.nbytes == 64 * len(m)
+
+
+# -- the disk cache ----------------------------------------------------------------------------
+
+@pytest.fixture
+def disk(tmp_path):
+    """This test's geometry cache folder (see _empty_memo)."""
+    return tmp_path / "cache" / "geometry"
+
+
+def test_a_later_process_reuses_the_disk_cache(disk):
+    sc, st = _scene(), _settings()
+    first = bake(sc, st, progress=False)
+    files = sorted(disk.glob("*.bin"))
+    assert files                                    # the masks of every band, the areas of each map
+    reuse.clear()                                   # as a new process: nothing in memory
+    again = bake(sc, st, progress=False)
+    assert again.report["inside_samples_reused"] == again.report["samples"] and again.report["inside_rays"] == 0
+    _same(again, first)
+    _same(again, _cold(sc, st))
+
+
+def test_damaged_or_foreign_entries_are_misses(disk, monkeypatch):
+    sc, st = _scene(), _settings()
+    bake(sc, st, progress=False)
+    files = sorted(disk.glob("*.bin"))
+    victim = files[0]
+    data = bytearray(victim.read_bytes())
+    data[-1] ^= 0xFF                                # one flipped bit of the compressed payload
+    victim.write_bytes(bytes(data))
+    reuse.clear()
+    r = bake(sc, st, progress=False)
+    assert victim.exists()                          # rewritten by the bake that missed it
+    assert victim.read_bytes() != bytes(data)
+    _same(r, _cold(sc, st))
+    # another ies_bake (its sources digest differently) never reads these entries
+    monkeypatch.setattr(reuse, "_CODE", b"another version")
+    reuse.clear()
+    r = bake(sc, st, progress=False)
+    assert r.report["inside_samples_reused"] == 0 and r.report["inside_rays"] > 0
+
+
+def test_disk_cache_off_and_unwritable(disk, monkeypatch, tmp_path):
+    sc, st = _scene(), _settings()
+    monkeypatch.setenv(reuse.DISK_ENV, "0")
+    bake(sc, st, progress=False)
+    assert not disk.exists()
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("IES_BAKE_CACHE_DIR", str(blocker))          # the folder cannot be made
+    monkeypatch.setenv(reuse.DISK_ENV, "1")
+    reuse.clear()
+    r = bake(sc, st, progress=False)
+    _same(r, _cold(sc, st))
+
+
+def test_disk_cache_is_bounded(disk, monkeypatch):
+    monkeypatch.setattr(reuse, "MAX_DISK_BYTES", 3000)
+    for x in (0.0, 0.5, 1.0, 1.75):                  # four geometries, each its own entries
+        bake(_scene(box_x=x), _settings(), progress=False)
+    sizes = [p.stat().st_size for p in disk.glob("*.bin")]
+    assert sizes and sum(sizes) <= 3000
+
+
+@pytest.mark.parametrize("value", [np.array([True, False, True] * 7), np.zeros((0,), bool),
+                                   np.arange(12.5, step=0.5).reshape(5, 5), np.zeros((3, 0))])
+def test_entries_round_trip(value):
+    back = reuse._decode(reuse._encode(value))
+    assert back.dtype == value.dtype and back.shape == value.shape and np.array_equal(back, value)
+
+
+@pytest.mark.parametrize("payload", [b"", b"\x05\x00\x00\x00{}", b"\x02\x00\x00\x00{}" + b"x" * 40,
+                                     reuse._encode(np.ones(9, bool))[:-3]])
+def test_garbage_entries_decode_to_nothing(payload):
+    assert reuse._decode(payload) is None
+
+
+def test_cli_rebake_reads_the_geometry_pass_from_disk(tmp_path):
+    """Two `ies-bake bake` processes on one scene: the second takes every mask and the areas from
+    the disk cache and writes the same lightmap, bit for bit, as the first and as a cold process."""
+    import importlib.util
+    import json
+    import os
+    import subprocess
+    from pathlib import Path
+
+    from ies_bake import read_exr
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "scenes.py"
+    spec = importlib.util.spec_from_file_location("ies_bake_bench_scenes", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault("ies_bake_bench_scenes", mod)
+    spec.loader.exec_module(mod)
+    room = tmp_path / "room.gltf"
+    mod.write_room_gltf(room, triangles=600, lights=2)
+
+    def run(out, env=None):
+        r = subprocess.run([sys.executable, "-m", "ies_bake.cli", "bake", str(room), "-o", str(out),
+                            "--resolution", "64", "--samples", "1", "--no-previews", "--no-viewer"],
+                           capture_output=True, text=True, timeout=300, env=env)
+        assert r.returncode == 0, r.stderr
+        return json.loads((out / "report.json").read_text())
+
+    first, second = run(tmp_path / "a"), run(tmp_path / "b")
+    cold = run(tmp_path / "c", {**os.environ, reuse.DISK_ENV: "0"})
+    assert first["inside_samples_reused"] == 0 and first["inside_rays"] > 0 and first["invalid_samples"] > 0
+    assert second["inside_samples_reused"] == second["samples"] and second["inside_rays"] == 0
+    assert cold["inside_samples_reused"] == 0
+    for inst in first["instances"]:
+        a = read_exr(tmp_path / "a" / inst["exr"])
+        for other in ("b", "c"):
+            b = read_exr(tmp_path / other / inst["exr"])
+            assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.alpha, b.alpha), (inst["name"], other)
+    assert [i["lux_avg"] for i in second["instances"]] == [i["lux_avg"] for i in first["instances"]]

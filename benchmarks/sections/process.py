@@ -34,6 +34,11 @@ with numpy's arrays on huge pages, ies_bake.process); ``idle_before_each_seconds
 ``imports_seconds`` (the issue's imports budget) is every import of the process beyond a bare
 interpreter's, wherever it ran, split by package in ``imports_by_package``.
 
+``rebake``: the same command re-baking the room with ies_bake.reuse's disk cache on (one untimed
+bake fills it), as a designer re-runs it after editing lights: the buried-sample test and the
+texel areas are read, not computed. Every other figure is of cold processes (the children run
+with ``IES_BAKE_GEOMETRY_CACHE=0``, common.child_env).
+
 ``numpy``: the same command with ``--device numpy`` (the plain-numpy twin) and with the default
 OpenCL device on a small room, each a whole process: ``numpy_vs_opencl_process`` is the ratio of
 their wall times, ``numpy_vs_opencl_bake`` of their bake totals.
@@ -73,6 +78,7 @@ SUMMARY_ROWS = [
     ("room_bake_seconds", "  bake stages after load (with their imports)", " s"),
     ("room_write_seconds", "  write: EXR, previews, glTF (with imports)", " s"),
     ("room_other_seconds", "  rest (arguments, teardown, exit)", " s"),
+    ("room_rebake_process_seconds", "room re-bake, geometry pass from the disk cache, whole process", " s"),
     ("room_numpy_vs_opencl_process", "small room: numpy twin / OpenCL, whole process", "x"),
     ("room_numpy_vs_opencl_bake", "small room: numpy twin / OpenCL, bake only", "x"),
 ]
@@ -139,6 +145,7 @@ def _timed_bakes(work: Path, env: dict, scene: Path, resolution: int, repeats: i
         rep = json.loads((out / "report.json").read_text())
         streamed = rep.get("write_seconds", {}).get("streamed_during_bake", {})
         runs.append({"wall_seconds": wall, "seconds": rep["seconds"], "pairs": rep["pairs"],
+                     "inside_samples_reused": rep.get("inside_samples_reused", 0), "samples": rep.get("samples", 0),
                      "streamed_write_seconds": float(sum(streamed.values())),
                      "rays": rep["rays"], "device": rep["device"].get("program", rep["device"].get("backend"))})
     return runs
@@ -167,6 +174,13 @@ def bench_process(mode, log) -> dict:
         imp_bare = import_profile(proc0.stderr)["total"]
         bytecode_files = sum(1 for _ in (work / "pycache").rglob("*.pyc"))
         log(f"       room {mode.process_resolution}^2: {median(r['wall_seconds'] for r in runs):.3f} s per process")
+        warm_env = {**env, "IES_BAKE_GEOMETRY_CACHE": "1"}
+        _run(cli_command(*bake_args(room, work / "rebake_fill", mode.process_resolution)), warm_env, work)
+        rebakes = _timed_bakes(work, warm_env, room, mode.process_resolution, max(1, mode.process_repeats // 2),
+                               "rebake", idle=mode.process_idle_s)
+        if any(r["inside_samples_reused"] != r["samples"] for r in rebakes) or any(
+                r["inside_samples_reused"] for r in runs):
+            raise RuntimeError("the re-bakes did not all reuse the geometry pass, or a cold run did")
         small = room                               # the same room at a small lightmap size
         n = max(1, mode.process_repeats // 2)
         numpy_runs, cl_runs = [], []
@@ -205,6 +219,8 @@ def bench_process(mode, log) -> dict:
         "interpreter_seconds_repeats": bare,
         "imports_total_seconds": imp["total"], "imports_bare_interpreter_seconds": imp_bare,
         "imports_by_package": imp["by_package"],
+        "rebake": {"runs": rebakes, "wall_seconds": median(r["wall_seconds"] for r in rebakes),
+                   "stages": stage_medians([{"seconds": r["seconds"]} for r in rebakes])},
         "numpy": {
             "resolution": mode.process_numpy_resolution,
             "numpy_runs": numpy_runs, "opencl_runs": cl_runs,
@@ -232,6 +248,7 @@ def summary(res: dict) -> dict:
         "room_bake_seconds": sp["bake"],
         "room_write_seconds": sp["write"],
         "room_other_seconds": sp["other"],
+        "room_rebake_process_seconds": p["rebake"]["wall_seconds"],
         "room_numpy_vs_opencl_process": p["numpy"]["numpy_vs_opencl_process"],
         "room_numpy_vs_opencl_bake": p["numpy"]["numpy_vs_opencl_bake"],
     }

@@ -30,7 +30,7 @@ import logging
 import os
 from pathlib import Path
 
-from .. import atomic
+from ..checked_file import discard, read_checked, write_checked
 
 log = logging.getLogger(__name__)
 
@@ -66,28 +66,15 @@ def entry_path(key: str) -> Path | None:
     return None if folder is None else folder / "programs" / f"{key}.bin"
 
 
-def _discard(path: Path) -> None:
-    try:
-        path.unlink()
-    except OSError:
-        pass
-
-
 def load_binary(key: str) -> bytes | None:
     """The cached binary for ``key`` whose checksum holds, else None (a damaged file is removed)."""
     path = entry_path(key)
     if path is None:
         return None
-    try:
-        data = path.read_bytes()
-    except OSError:        # absent (the usual miss) or unreadable
-        return None
-    head = len(MAGIC)
-    payload = data[head + 32:]
-    if data[:head] != MAGIC or not payload or hashlib.sha256(payload).digest() != data[head:head + 32]:
-        log.debug("ies_bake program cache: %s is damaged; removed, building from source", path)
-        _discard(path)
-        return None
+    existed = path.exists()
+    payload = read_checked(path, MAGIC)
+    if payload is None and existed:
+        log.debug("ies_bake program cache: %s is damaged or unreadable; building from source", path)
     return payload
 
 
@@ -98,7 +85,7 @@ def store_binary(key: str, binary: bytes) -> Path | None:
     if path is None or not binary:
         return None
     try:
-        atomic.write_bytes(path, MAGIC + hashlib.sha256(binary).digest() + bytes(binary))
+        write_checked(path, MAGIC, binary)
     except OSError as exc:
         log.debug("ies_bake program cache: cannot write %s (%s); continuing without it", path, exc)
         return None
@@ -120,7 +107,7 @@ def build_program(cl, context, device, source: str, options: list[str]):
                       entry_path(key), exc)
             path = entry_path(key)
             if path is not None:
-                _discard(path)
+                discard(path)
     return cl.Program(context, source).build(options=options), "source"
 
 
