@@ -151,25 +151,32 @@ def _disk_on() -> bool:
 
 
 def _code_version() -> bytes:
-    """Digest of this ies_bake's source files (``*.py``, ``*.cl``) and the numpy and embreex
-    versions: an entry written by other code is never read."""
+    """Digest of this ies_bake's version, its source files (``*.py``, ``*.cl``: each one's path,
+    size and modification time, as installing or editing any of them changes them; reading their
+    ~0.8 MB took 24 ms of every process), numpy's version and embreex's compiled modules: an
+    entry written by other code is never read."""
     global _CODE
     if _CODE is None:
-        h = hashlib.sha256(b"ies_bake geometry cache 1")
-        root = Path(__file__).resolve().parent
+        from . import __version__
         from .device.runner import kernel_dir
 
+        h = hashlib.sha256(f"ies_bake geometry cache 1|{__version__}".encode())
+        root = Path(__file__).resolve().parent
         files = sorted(root.rglob("*.py")) + sorted(Path(kernel_dir()).glob("*.cl"))
         for f in files:
-            h.update(f.name.encode() + b"\0")
             try:
-                h.update(f.read_bytes())
+                st = f.stat()
+                h.update(f"{f}|{st.st_size}|{st.st_mtime_ns}\n".encode())
             except OSError:
-                h.update(b"?")
+                h.update(f"{f}|?\n".encode())
         try:
+            # its compiled modules' paths, sizes and times: embreex.__version__ imports ~26 ms of
+            # submodules through the package's lazy __getattr__
             import embreex
-            h.update(str(getattr(embreex, "__version__", "?")).encode())
-        except ImportError:
+            for f in sorted(Path(embreex.__file__).resolve().parent.glob("*.so")):
+                st = f.stat()
+                h.update(f"{f}|{st.st_size}|{st.st_mtime_ns}\n".encode())
+        except (ImportError, OSError):
             h.update(b"no embreex")
         h.update(np.__version__.encode())
         _CODE = h.digest()
