@@ -550,6 +550,7 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
             kernel_times = {"build": runner.times.build_seconds, **runner.times.kernel_seconds}
             reused = runner.reused
 
+    reuse.flush(run.geometry)          # this bake's kept geometry pass, as one file on disk
     report = bake_report(scene, settings, pack, results, run.totals, settings.shadow_bias, backend, kernel_times, reused,
                          stages, t_start, c_start)
     if groups is not None:

@@ -22,14 +22,17 @@ more lights (smaller tiles) reuses them too. Anything else misses and is compute
 Where they are kept:
 
 * in this process (:data:`MEMO`, at most :data:`MAX_BYTES`, oldest first out);
-* on disk, so that the next ``ies-bake`` process re-baking the scene reuses them too:
-  ``<cache>/geometry/<sha256>.bin`` beside the kernel cache (device.program_cache.cache_dir:
-  ``$IES_BAKE_CACHE_DIR``, else ``~/.cache/ies_bake``), at most :data:`MAX_DISK_BYTES` (oldest
-  files removed first). The file name digests the key, this ies_bake's own source files and the
-  numpy and embreex versions, so another version never reads an entry; each file carries the
-  sha256 of its payload (checked_file), its dtype and shape, and is written atomically; a damaged
-  or unreadable file is a miss, an unwritable folder only costs the next bake the work.
-  ``IES_BAKE_GEOMETRY_CACHE=0`` leaves the disk out.
+* on disk, so that the next ``ies-bake`` process re-baking the scene reuses them too: one file
+  per geometry, ``<cache>/geometry/<sha256>.bin`` beside the kernel cache
+  (device.program_cache.cache_dir: ``$IES_BAKE_CACHE_DIR``, else ``~/.cache/ies_bake``), read
+  once at the geometry's first lookup and written once by :func:`flush` at the end of the bake
+  (a file per entry cost a write and a look at the folder per instance: quadratic in the
+  instances), at most :data:`MAX_DISK_BYTES` in all (oldest files removed first). The file name
+  digests the geometry key, this ies_bake's own source files and the numpy and embreex builds,
+  so another version never reads it; the file carries the sha256 of its payload (checked_file)
+  and each entry its dtype and shape, and is written atomically; a damaged or unreadable file is
+  a miss, an unwritable folder only costs the next bake the work. ``IES_BAKE_GEOMETRY_CACHE=0``
+  leaves the disk out.
 
 :func:`clear` drops what this process holds; ``set_enabled(False)`` turns reuse off for this
 process, memory and disk (every bake then computes everything, as the benchmarks' cold figures
@@ -41,6 +44,7 @@ import hashlib
 import json
 import os
 from pathlib import Path
+import threading
 import zlib
 
 import numpy as np
@@ -58,11 +62,17 @@ DISK_ENV = "IES_BAKE_GEOMETRY_CACHE"
 MAGIC = b"IESBAKE-GEOMETRY-1\n"
 _ENABLED = True
 _CODE: bytes | None = None
+_LOCK = threading.Lock()
+_BUNDLES: dict[str, dict] = {}      # geometry hex -> {key json: encoded entry}, as on disk
+_PENDING: dict[str, dict] = {}      # geometry hex -> entries kept since, written by flush()
 
 
 def clear() -> None:
     """Forget every result kept in this process (the memory goes back; the disk cache stays)."""
     MEMO.clear()
+    with _LOCK:
+        _BUNDLES.clear()
+        _PENDING.clear()
 
 
 def set_enabled(flag: bool) -> bool:
@@ -71,7 +81,7 @@ def set_enabled(flag: bool) -> bool:
     global _ENABLED
     previous, _ENABLED = _ENABLED, bool(flag)
     if not _ENABLED:
-        MEMO.clear()
+        clear()
     return previous
 
 
@@ -112,36 +122,48 @@ def inside_key(geometry: bytes, index: int, width: int, height: int, samples: in
 
 
 def load(key: tuple) -> np.ndarray | None:
-    """The result kept under ``key`` (read-only), from memory or else from disk; None on a miss."""
+    """The result kept under ``key`` (read-only), from memory or else from its geometry's file on
+    disk; None on a miss."""
     hit = MEMO.get(key)
     if hit is not None:
         return hit
-    path = _path(key)
-    payload = read_checked(path, MAGIC) if path is not None else None
-    value = _decode(payload) if payload is not None else None
-    if payload is not None and value is None:
-        discard(path)
-    if value is None:
-        return None
-    try:
-        os.utime(path)          # recently used: the last to be pruned
-    except OSError:
-        pass
-    return MEMO.put(key, value)
+    encoded = _bundle(key[1]).get(json.dumps(key))
+    value = _decode(encoded) if encoded is not None else None
+    return MEMO.put(key, value) if value is not None else None
 
 
 def keep(key: tuple, value: np.ndarray) -> None:
     """Keep ``value`` (bool or float64; made read-only, so pass a copy of an array still in use)
-    under ``key``, in memory and on disk."""
+    under ``key``: in memory now, on disk at the bake's :func:`flush`."""
     MEMO.put(key, value)
-    path = _path(key)
-    if path is None:
+    if _folder() is not None:
+        encoded = _encode(value)              # on the calling thread (the areas' is the helper)
+        with _LOCK:
+            _PENDING.setdefault(key[1], {})[json.dumps(key)] = encoded
+
+
+def flush(geometry: bytes | None) -> None:
+    """Write what this process kept for ``geometry`` since its file was read, merged with the
+    file's entries, as that geometry's one file (one write and one look at the folder per bake,
+    whatever the number of instances and bands). Never raises for the disk's sake."""
+    if geometry is None:
         return
+    g = geometry.hex()
+    with _LOCK:
+        pending = _PENDING.pop(g, None)
+    folder = _folder()
+    if not pending or folder is None:
+        return
+    merged = {**_bundle(g), **pending}
+    if sum(len(v) for v in merged.values()) > MAX_DISK_BYTES // 4:
+        merged = pending                      # one geometry never fills the cache with old settings
     try:
-        write_checked(path, MAGIC, _encode(value))
-        _prune(path.parent)
+        write_checked(folder / _file_name(g), MAGIC, _pack(merged))
+        _prune(folder)
     except OSError:          # a read-only or full cache folder: the next bake computes it again
-        pass
+        return
+    with _LOCK:
+        _BUNDLES[g] = merged
 
 
 # -- the disk side ------------------------------------------------------------------------------
@@ -183,16 +205,67 @@ def _code_version() -> bytes:
     return _CODE
 
 
-def _path(key: tuple) -> Path | None:
+def _folder() -> Path | None:
     if not (_ENABLED and _disk_on()):
         return None
     from .device.program_cache import cache_dir
 
     base = cache_dir()
-    if base is None:
+    return None if base is None else base / "geometry"
+
+
+def _file_name(geometry_hex: str) -> str:
+    return hashlib.sha256(_code_version() + geometry_hex.encode()).hexdigest() + ".bin"
+
+
+def _bundle(geometry_hex: str) -> dict:
+    """{key: encoded entry} of the geometry's file, read once per process ({} when absent, off,
+    damaged or foreign: a damaged file is removed)."""
+    with _LOCK:
+        hit = _BUNDLES.get(geometry_hex)
+    if hit is not None:
+        return hit
+    folder = _folder()
+    if folder is None:
+        return {}
+    path = folder / _file_name(geometry_hex)
+    payload = read_checked(path, MAGIC)
+    entries = _unpack(payload) if payload is not None else {}
+    if payload is not None and entries is None:
+        discard(path)
+    entries = entries or {}
+    if entries:
+        try:
+            os.utime(path)           # recently used: the last to be pruned
+        except OSError:
+            pass
+    with _LOCK:
+        return _BUNDLES.setdefault(geometry_hex, entries)
+
+
+def _pack(entries: dict) -> bytes:
+    index, body, at = [], [], 0
+    for k, v in entries.items():
+        index.append([k, at, len(v)])
+        body.append(v)
+        at += len(v)
+    head = json.dumps(index).encode()
+    return len(head).to_bytes(8, "little") + head + b"".join(body)
+
+
+def _unpack(payload: bytes) -> dict | None:
+    try:
+        n = int.from_bytes(payload[:8], "little")
+        index = json.loads(payload[8:8 + n])
+        base = 8 + n
+        out = {}
+        for k, at, size in index:
+            if not (isinstance(k, str) and 0 <= int(at) and 0 <= int(size) and base + at + size <= len(payload)):
+                return None
+            out[k] = payload[base + at:base + at + size]
+        return out
+    except (ValueError, TypeError, json.JSONDecodeError):
         return None
-    name = hashlib.sha256(_code_version() + json.dumps(key).encode()).hexdigest()
-    return base / "geometry" / f"{name}.bin"
 
 
 def _encode(value: np.ndarray) -> bytes:

@@ -278,12 +278,19 @@ def test_disk_cache_off_and_unwritable(disk, monkeypatch, tmp_path):
     _same(r, _cold(sc, st))
 
 
-def test_disk_cache_is_bounded(disk, monkeypatch):
-    monkeypatch.setattr(reuse, "MAX_DISK_BYTES", 3000)
-    for x in (0.0, 0.5, 1.0, 1.75):                  # four geometries, each its own entries
+def test_disk_cache_is_one_file_per_geometry_and_bounded(disk, monkeypatch):
+    bake(_scene(), _settings(), progress=False)
+    files = list(disk.glob("*.bin"))
+    assert len(files) == 1                          # every band's masks and both maps' areas
+    one = files[0].stat().st_size
+    bake(_scene(), _settings(resolution=48), progress=False)      # other settings: the same file grows
+    assert list(disk.glob("*.bin")) == files and files[0].stat().st_size > one
+    bound = 3 * files[0].stat().st_size
+    monkeypatch.setattr(reuse, "MAX_DISK_BYTES", bound)
+    for x in (0.5, 1.0, 1.25, 1.75):                 # four more geometries, a file each
         bake(_scene(box_x=x), _settings(), progress=False)
     sizes = [p.stat().st_size for p in disk.glob("*.bin")]
-    assert sizes and sum(sizes) <= 3000
+    assert 1 <= len(sizes) < 5 and sum(sizes) <= bound
 
 
 @pytest.mark.parametrize("value", [np.array([True, False, True] * 7), np.zeros((0,), bool),
