@@ -180,8 +180,8 @@ class BakeSettings:
 
         if self.resolution is not None and not (1 <= self.resolution <= 16384):
             bad("resolution", f"must be in 1..16384, got {self.resolution}")
-        if not (self.texel_density > 0):
-            bad("texel_density", f"must be > 0 texels per metre, got {self.texel_density}")
+        if not (0 < self.texel_density <= 1e6):     # NaN and infinity fail too
+            bad("texel_density", f"must be a number in (0, 1e6] texels per metre, got {self.texel_density}")
         if not (1 <= self.min_size <= self.max_size <= 16384):
             bad("min_size", f"need 1 <= min-size <= max-size <= 16384, got {self.min_size}, {self.max_size}")
         if not (0 <= self.padding <= 64):
@@ -190,8 +190,8 @@ class BakeSettings:
             bad("samples", f"must be in 1..16, got {self.samples}")
         if not (0 <= self.inside_rays <= 64):
             bad("inside_rays", f"must be in 0..64, got {self.inside_rays}")
-        if self.shadow_bias is not None and not (self.shadow_bias > 0):
-            bad("shadow_bias", f"must be > 0 metres, got {self.shadow_bias}")
+        if self.shadow_bias is not None and not (0 < self.shadow_bias <= 1e3):
+            bad("shadow_bias", f"must be a number in (0, 1000] metres, got {self.shadow_bias}")
         if not (256 <= self.tile_size <= 1 << 24):
             bad("tile_size", f"must be in 256..16777216 samples, got {self.tile_size}")
         if self.threads is not None and not (1 <= self.threads <= 256):

@@ -71,9 +71,15 @@ def test_bad_scene_exits_2_with_pointer(tmp_path):
     assert "bad.gltf" in r.stderr and "/nodes/0/extensions/EXT_lights_ies/light" in r.stderr
 
 
-def test_bad_option_exits_2(tmp_path):
-    r = run("bake", tmp_path / "x.glb", "-o", tmp_path / "o", "--samples", "0")
-    assert r.returncode == 2 and "--samples" in r.stderr and "Traceback" not in r.stderr
+@pytest.mark.parametrize("option, value", [("--samples", "0"), ("--texel-density", "inf"),
+                                           ("--texel-density", "1e308"), ("--texel-density", "nan"),
+                                           ("--shadow-bias", "inf"), ("--shadow-bias", "nan")])
+def test_bad_option_exits_2(tmp_path, option, value):
+    """Refused before any work, naming the option (an infinite density once reached the layout
+    as an internal error; an infinite bias ran the whole bake and failed on the report)."""
+    r = run("bake", tmp_path / "x.glb", "-o", tmp_path / "o", option, value)
+    assert r.returncode == 2 and option in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "o").exists()
 
 
 def test_devices_lists_pocl():

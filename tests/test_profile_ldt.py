@@ -248,6 +248,10 @@ BAD_LDT = [
     ("gamma decreasing", _with(27 + 6 + 10 + 24 + 3, "1"), 27 + 6 + 10 + 24 + 3, "gamma angles must increase"),
     ("zero lamp flux", _with(27 + 2, "0"), 29, "flux is 0 lm"),
     ("binary", GOOD[:200] + b"\x00\x01" + GOOD[200:], GOOD[:200].count(b"\n") + 1, "binary data"),
+    # a lamp count of 1e308 once overflowed (an internal error); a flux of 1e308 made it infinite
+    ("1e308 lamps", _with(27, "1e308"), 27, "number of lamps must be an integer of at most 1,000,000"),
+    ("1e308 lm", _with(29, "1e308"), 29, "luminous flux 1e+308 lm is not plausible"),
+    ("full-width digit", _with(2, "\uff13"), 2, "is not a number"),
 ]
 
 
@@ -260,6 +264,41 @@ def test_bad_ldt_raises_with_file_line_and_reason(case):
     assert isinstance(err, ProfileError) and reason in err.reason, (name, str(err))
     assert err.line == line, (name, str(err))
     assert str(err).startswith(f"bad.ldt: line {line}: ")
+
+
+def test_a_broken_ldt_is_read_as_eulumdat_and_tables_are_bounded(tmp_path):
+    """A .ldt whose line 5 is not a number still reads as EULUMDAT (the error names line 5, not a
+    missing TILT= line); a table larger than max_values is refused by its declared size."""
+    bad = tmp_path / "dc.ldt"
+    bad.write_bytes(_with(5, "abc"))
+    with pytest.raises(LDTParseError) as info:
+        read_profile(bad)
+    assert info.value.line == 5 and "'abc' is not a number" in info.value.reason
+    with pytest.raises(LDTParseError) as info:
+        read_profile(GOOD, max_values=100)
+    assert "more than the limit of 100" in info.value.reason and "--max-ies-values" in info.value.reason
+    assert read_profile(GOOD).total_flux() > 0          # the default limit takes it
+
+
+@pytest.mark.parametrize("record, what", [("1 1e-320 1.0 5 1 1 2 0 0 0", "DFF / LORL"),
+                                          ("1 1000 1.0 5 1 1 1 1e308 1e308 0", "luminaire dimensions")])
+def test_convert_refuses_what_eulumdat_cannot_hold_finitely(tmp_path, capsys, record, what):
+    src = tmp_path / "odd.ies"
+    src.write_text(f"IESNA:LM-63-2002\nTILT=NONE\n{record}\n1.0 1.0 0\n0 22.5 45 67.5 90\n0\n100 90 70 40 0\n")
+    assert cli.main(["ies", "convert", str(src), str(tmp_path / "odd.ldt")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "odd.ies" in err[0] and what in err[0] and "Traceback" not in err[0]
+    assert not (tmp_path / "odd.ldt").exists()
+
+
+@pytest.mark.parametrize("record, line_text", [("1e308 1000 1.0 5 1 1 2 0 0 0", "number of lamps must be in 0..1000000"),
+                                               ("1 1e300 1.0 5 1 1 2 0 0 0", "lumens per lamp '1e300' is not plausible"),
+                                               ("\uff11 1000 1.0 5 1 1 2 0 0 0", "is not a number")])
+def test_ies_lamp_fields_are_bounded(record, line_text):
+    with pytest.raises(IESParseError) as info:
+        read_ies(f"IESNA:LM-63-2002\nTILT=NONE\n{record}\n1.0 1.0 0\n0 22.5 45 67.5 90\n0\n100 90 70 40 0\n".encode(),
+                 name="odd.ies")
+    assert info.value.line == 3 and line_text in info.value.reason
 
 
 def test_profile_error_is_the_common_base():

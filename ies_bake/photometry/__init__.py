@@ -45,12 +45,16 @@ __all__ = ["VERSIONS", "FILE_GENERATION_TYPES", "TiltData", "IESProfile", "Profi
 
 
 def read_profile(source, *, name: str | None = None, max_values: int = DEFAULT_MAX_IES_VALUES) -> IESProfile:
-    """Read an IES LM-63 or a EULUMDAT file, told apart by the content (never the file name).
+    """Read an IES LM-63 or a EULUMDAT file, told apart by the content (the name only for a
+    ``.ldt`` file too broken to tell, which is read as EULUMDAT).
 
     source : path (str or os.PathLike) or the file's bytes; name, max_values : as for
     :func:`read_ies`. Returns an :class:`IESProfile` (``source_format`` says which); raises
     ProfileError (IESParseError or LDTParseError) with the file, line and reason.
     """
     data, label = profile_bytes(source, name, max_values)
-    reader = read_ldt if looks_like_ldt(data) else read_ies
+    # a .ldt whose header lines 2-7 are not all numbers is a broken EULUMDAT file, not an IES
+    # one, unless it has IES's TILT= line: read it as EULUMDAT so the error names the bad line
+    named_ldt = str(label or "").lower().endswith(".ldt") and b"TILT" not in data[:1 << 16].upper()
+    reader = read_ldt if looks_like_ldt(data) or named_ldt else read_ies
     return reader(data, name=label, max_values=max_values)

@@ -33,6 +33,11 @@ ANGLE_TOL = 1e-3
 # Largest plausible intensity after scaling, candela. Far above any luminaire (searchlights reach
 # ~1e9 cd); a bound keeps flux and float32 grids finite for corrupted files.
 MAX_CANDELA = 1e15
+#: Lamps in one luminaire (IES "number of lamps", a EULUMDAT lamp set's count) at most: far above any
+#: real luminaire, and small enough that lamps x lumens stay finite.
+MAX_LAMPS = 1_000_000
+#: Lumens of one lamp (IES "lumens per lamp", a EULUMDAT lamp set's flux) at most, in magnitude.
+MAX_LUMENS = 1e9
 
 
 

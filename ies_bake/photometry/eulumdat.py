@@ -43,7 +43,7 @@ import numpy as np
 from .. import atomic
 from ..errors import LDTParseError, ProfileError
 from ..guards import DEFAULT_MAX_IES_VALUES
-from .constants import ANGLE_TOL, MAX_CANDELA
+from .constants import ANGLE_TOL, MAX_CANDELA, MAX_LAMPS, MAX_LUMENS
 from .profile import IESProfile
 from .sanity import negative_candela_warning
 from .source import profile_bytes
@@ -52,7 +52,8 @@ from .validate import check_profile
 
 __all__ = ["LampSet", "EulumdatHeader", "read_ldt", "format_ldt", "write_ldt", "looks_like_ldt"]
 
-_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
+# ASCII digits only: \d would take any Unicode digit ("\uff11" read as 1)
+_NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?\Z")
 _BINARY = re.compile(rb"[\x00-\x08\x0e-\x19\x1b-\x1f\x7f]")
 #: Plausibility bounds on counts read from a file, checked before anything is allocated.
 MAX_PLANES = 3600
@@ -147,7 +148,7 @@ def read_ldt(source, *, name: str | None = None, max_values: int = DEFAULT_MAX_I
     Raises LDTParseError(path, line, reason) for malformed input.
     """
     data, label = profile_bytes(source, name, max_values, LDTParseError)
-    return _parse(data, label)
+    return _parse(data, label, max_values)
 
 
 class _Lines:
@@ -260,7 +261,7 @@ def _stored_planes(isym: int, c: np.ndarray, line_c: int, lines: _Lines) -> tupl
     return np.arange(n)[::-1], h[::-1].copy()
 
 
-def _parse(data: bytes, path) -> IESProfile:
+def _parse(data: bytes, path, max_values: int = DEFAULT_MAX_IES_VALUES) -> IESProfile:
     if not data.strip():
         raise LDTParseError(path, None, "empty file")
     lines = _Lines(_decode(data, path), path)
@@ -288,12 +289,14 @@ def _parse(data: bytes, path) -> IESProfile:
     flux_line = None
     for k in range(n_sets):
         count = lines.number(f"lamp set {k + 1}: number of lamps")
-        if not count.is_integer():
-            raise lines.error(lines.i, f"lamp set {k + 1}: number of lamps must be an integer, got {count:g}")
+        if not count.is_integer() or abs(count) > MAX_LAMPS:
+            raise lines.error(lines.i, f"lamp set {k + 1}: number of lamps must be an integer of at most "
+                                       f"{MAX_LAMPS:,} lamps (negative: absolute photometry), got {count:g}")
         ltype = lines.text(f"lamp set {k + 1}: lamp type")
         flux = lines.number(f"lamp set {k + 1}: luminous flux")
-        if flux < 0:
-            raise lines.error(lines.i, f"lamp set {k + 1}: negative luminous flux {flux:g} lm")
+        if flux < 0 or flux > MAX_LUMENS * MAX_LAMPS:
+            raise lines.error(lines.i, f"lamp set {k + 1}: luminous flux {flux:g} lm is not plausible "
+                                       f"(0..{MAX_LUMENS * MAX_LAMPS:g} lm)")
         flux_line = flux_line or lines.i
         colour = lines.text(f"lamp set {k + 1}: colour appearance")
         cri = lines.text(f"lamp set {k + 1}: colour rendering group")
@@ -310,6 +313,9 @@ def _parse(data: bytes, path) -> IESProfile:
 
     nums = _Numbers(lines.lines[lines.i:], lines.i + 1, path)
     stored = {0: mc, 1: 1, 2: mc // 2 + 1, 3: mc // 2 + 1, 4: mc // 4 + 1}[isym]
+    if stored * ng > max_values:
+        raise LDTParseError(path, lines.i, f"Mc {mc}, Ng {ng} and Isym {isym} declare {stored * ng:,} intensities, "
+                                           f"more than the limit of {max_values:,}; raise it with --max-ies-values")
     need = 10 + mc + ng + stored * ng
     if need > len(nums.toks):
         raise LDTParseError(path, lines.i + 1 if nums.toks else lines.i,
@@ -501,6 +507,16 @@ def format_ldt(profile: IESProfile) -> str:
                  _kw(p, "_EULUMDAT_FILE") or (os.path.basename(p.path) if p.path else ""), _kw(p, "ISSUEDATE")]
         ityp, tilt = (1 if isym == 1 else 3), 0.0
     texts = [" ".join(t.split()) for t in texts]
+    # what EULUMDAT's reader (this one included) refuses must not be written: a lamp flux of
+    # 1e-320 lm makes the cd/klm table infinite, dimensions of 1e308 ft infinite millimetres
+    fields = [("luminaire dimensions (mm)", np.asarray([*body, *area, *heights], np.float64)),
+              ("DFF / LORL (%)", np.asarray([dff, lorl], np.float64)),
+              ("lamp flux (lm)", np.asarray([s.flux for s in sets], np.float64)),
+              ("intensities (cd/klm)", np.asarray(rows, np.float64))]
+    for what, values in fields:
+        if values.size and not np.isfinite(values).all():
+            raise ProfileError(p.path, None, f"cannot be written as EULUMDAT: its {what} would not be finite "
+                                             f"(lamp flux {lamp_flux:g} lm, scale {p.scale:g})")
     out = [texts[0], str(ityp), str(isym), str(c_full.size), _num(_step(c_full)), str(v.size), _num(_step(v)),
            *texts[1:]]
     out += [_num(x) for x in (*body, *area, *heights, dff, lorl, 1.0, tilt)]

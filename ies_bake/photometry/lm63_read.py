@@ -9,7 +9,8 @@ import numpy as np
 
 from ..errors import IESParseError
 from ..guards import DEFAULT_MAX_IES_VALUES
-from .constants import ANGLE_TOL, FILE_GENERATION_TYPES, MAX_CANDELA, TYPE_FROM_CODE, VERSION_LINES, VERSIONS
+from .constants import (ANGLE_TOL, FILE_GENERATION_TYPES, MAX_CANDELA, MAX_LAMPS, MAX_LUMENS, TYPE_FROM_CODE,
+                        VERSION_LINES, VERSIONS)
 from .profile import IESProfile, TiltData
 from .sanity import negative_candela_warning
 from .source import LIMIT_FLAG, profile_bytes
@@ -20,7 +21,8 @@ _KNOWN_YEARS = {int(v[-4:]): v for v in VERSIONS}
 # Delimiters: whitespace, commas (also "comma surrounded by spaces"), semicolons.
 _TOKEN = re.compile(r"[^\s,;]+")
 # A real float grammar: sign, digits with optional point, optional exponent. No nan/inf/underscores.
-_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
+# ASCII digits only: \d would take any Unicode digit ("\uff11" read as 1)
+_NUMBER = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?\Z")
 _TILT_LINE = re.compile(r"\s*TILT\s*=\s*(.*?)\s*\Z", re.IGNORECASE)
 _KEYWORD_LINE = re.compile(r"\s*\[([^\]]*)\](.*)\Z")
 _VERSION_LM63 = re.compile(r"IES(?:NA)?\s*:\s*LM-63-?(\S*)", re.IGNORECASE)
@@ -284,8 +286,13 @@ def _parse(data: bytes, path, max_values: int = DEFAULT_MAX_IES_VALUES) -> IESPr
             raise tokens.error(start + k, f"negative TILT multiplying factor {factors[k]:g}")
         tilt_data = TiltData(geometry=geometry, angles=angles, factors=factors)
 
-    n_lamps = tokens.integer("number of lamps", 0)
+    # bounded: a lamp count of 1e308 made the lamp flux infinite downstream (EULUMDAT's lamp set)
+    n_lamps = tokens.integer("number of lamps", 0, MAX_LAMPS)
+    k_lumens = tokens.pos
     lumens = tokens.number("lumens per lamp")
+    if not abs(lumens) <= MAX_LUMENS:
+        raise tokens.error(k_lumens, f"lumens per lamp {tokens.toks[k_lumens]!r} is not plausible "
+                                     f"(-1 for absolute photometry, else at most {MAX_LUMENS:g} lm)")
     k_mult = tokens.pos
     multiplier = tokens.nonnegative("candela multiplier")
     k_nv = tokens.pos
