@@ -60,6 +60,10 @@ def ies_byte_limit(max_values: int) -> int:
     return IES_HEADER_BYTES + IES_BYTES_PER_VALUE * int(max_values)
 
 
+#: A grids.json or lights.json file larger than this is refused unread (they hold a few KB).
+JSON_FILE_BYTES = 64 << 20
+
+
 class NotRegularFile(OSError):
     """A path that names a FIFO, a device, a socket or a folder where a file's bytes are read."""
 

@@ -100,3 +100,35 @@ def test_lights_json_errors_name_the_file_and_pointer(tmp_path, change, pointer,
                         "-o", str(tmp_path / "o")], capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and pointer in r.stderr and "lights.json" in r.stderr
+
+
+def test_a_non_finite_vertex_is_refused_naming_the_file_and_vertex(tmp_path):
+    """As the glTF reader refuses them (a NaN once reached the lightmap sizing: an internal error)."""
+    (tmp_path / "profiles").mkdir()
+    lights = _lights(tmp_path)
+    obj = tmp_path / "nan.obj"
+    obj.write_text("v 0 0 0\nv 1 0 0\nv nan 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nf 1/1 2/2 3/3\n")
+    r = subprocess.run([sys.executable, "-m", "ies_bake.cli", "bake", str(obj), "--lights", str(lights), "-o",
+                        str(tmp_path / "out"), "--resolution", "16"], capture_output=True, text=True, timeout=300)
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(err) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "nan.obj" in err[0] and "vertex 2" in err[0] and "non-finite position" in err[0]
+
+
+@pytest.mark.parametrize("kind", ["fifo", "deep"])
+def test_lights_and_grids_files_that_are_fifos_or_too_deep_are_clean_errors(tmp_path, kind):
+    """A FIFO once blocked forever, a deeply nested file was a RecursionError (internal error)."""
+    import os
+
+    from ies_bake.analysis.grids import read_grids
+
+    bad = tmp_path / f"bad.{kind}.json"
+    if kind == "fifo":
+        os.mkfifo(bad)
+    else:
+        bad.write_text("[" * 100_000 + "]" * 100_000)
+    for read in (lambda p: read_lights(p), lambda p: read_grids(p, 0.25)):
+        with pytest.raises(BakeError) as info:
+            read(bad)
+        msg = str(info.value)
+        assert str(bad) in msg and ("FIFO" in msg if kind == "fifo" else "nested too deeply" in msg), msg

@@ -100,17 +100,25 @@ def _numbers(path, value, ptr, n, **limits) -> np.ndarray:
 def read_lights(path, *, allow_external: bool = False) -> tuple[list[Light], list, list[str]]:
     """(lights, profiles, warnings) of a lights.json file (schema in the module docstring).
     Lights sharing a profile file share one parsed profile (``Light.profile_key``)."""
+    from ..guards import JSON_FILE_BYTES, read_regular
+
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
+    try:     # a regular file only (a FIFO would block), and bounded
+        data = read_regular(path, JSON_FILE_BYTES + 1)
     except OSError as e:
         raise BakeError(path, None, f"cannot read the lights file: {e.strerror or e}") from None
+    if len(data) > JSON_FILE_BYTES:
+        raise BakeError(path, None, f"larger than {JSON_FILE_BYTES >> 20} MiB: not a lights file")
+    try:
+        text = data.decode("utf-8")
     except UnicodeDecodeError as e:
         raise BakeError(path, None, f"not UTF-8 text ({e.reason} at byte {e.start})") from None
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as e:
         raise BakeError(path, f"line {e.lineno}", f"not valid JSON: {e.msg}") from None
+    except RecursionError:
+        raise BakeError(path, None, "not JSON ies_bake can read: nested too deeply") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("lights"), list):
         raise BakeError(path, "/lights", 'expected {"lights": [ ... ]} with an array of light objects')
     extra = sorted(set(doc) - {"lights"})
@@ -227,6 +235,16 @@ def load_mesh_scene(path, lights_path, *, allow_external: bool = False) -> Scene
         world = np.asarray(world, np.float64)
         pos = np.asarray(mesh.vertices, np.float64)
         tri = np.asarray(mesh.faces, np.int64)
+        bad = ~np.isfinite(pos).all(axis=1)
+        if bad.any():       # as the glTF reader refuses them: a NaN reached the lightmap sizing
+            k = int(np.argmax(bad))
+            raise BakeError(path, f"node {node!r}, vertex {k}",
+                            f"non-finite position {pos[k].tolist()} ({int(bad.sum())} such vertices)")
+        if not np.isfinite(world).all():
+            raise BakeError(path, f"node {node!r}", "non-finite transform")
+        uv_raw = getattr(mesh.visual, "uv", None)
+        if uv_raw is not None and len(uv_raw) == len(pos) and not np.isfinite(np.asarray(uv_raw, np.float64)).all():
+            raise BakeError(path, f"node {node!r}", "non-finite texture coordinates")
         uv = getattr(mesh.visual, "uv", None)
         uv = None if uv is None or len(uv) != len(pos) else np.asarray(uv, np.float64)
         if uv is not None and _uv_area(uv, tri) <= 0:
