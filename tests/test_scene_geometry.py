@@ -326,3 +326,24 @@ def test_mesh_with_only_lines_gives_no_instance(tmp_path):
     assert s.instances == []
     assert any(w.startswith("/nodes/0: mesh 0 has no triangles") for w in s.warnings)
     np.testing.assert_array_equal(s.bounds()[0], np.zeros(3))
+
+
+@pytest.mark.parametrize("where", ["node", "parent"])
+def test_singular_light_node_is_skipped_with_warning(tmp_path, where):
+    """A light under a zero scale has no aim (the polar decomposition of a singular matrix is any
+    rotation: the bake once used the identity, silently) and, under a parent, no position: it is
+    not baked, with a warning, as a mesh node is not; the other light stays."""
+    from ies_bake.photometry import isotropic_profile
+
+    b = GltfBuilder()
+    li = b.add_ies_profile(isotropic_profile(100.0), name="iso")
+    if where == "node":
+        bad = b.add_node(translation=(0, 2, 0), scale=(0, 0, 0), light=li, name="bad")
+    else:
+        bad = b.add_node(scale=(1, 0, 1), children=[b.add_node(translation=(0, 2, 0), light=li, name="bad")])
+    b.add_node(translation=(1, 2, 0), light=li, name="good")
+    b.add_node(b.add_mesh(TRI_P, UP, uv1=TRI_UV), name="tri")
+    s = _write_load(b, tmp_path)
+    assert [l.name for l in s.lights] == ["good"]
+    lines = [w for w in s.warnings if "light node has a singular transform" in w]
+    assert len(lines) == 1 and lines[0].startswith(f"/nodes/{bad if where == 'node' else bad - 1}:")

@@ -305,3 +305,24 @@ def test_cli_bake_with_bounces_offers_its_layers(tmp_path):
             img = ies_bake.read_exr(out / urllib.request.url2pathname(url))
             for i, c in enumerate("RGB"):
                 assert np.array_equal(img.rgb[..., i], exr[f"{layer}.{c}"]), (inst["name"], layer, c)
+
+
+def test_a_bake_with_no_lightmap_writes_no_viewer_and_says_why(tmp_path):
+    """Every mesh node skipped (a zero scale): the bake succeeds with the scene's warning and
+    says no viewer is written; it once failed naming a deleted staging folder's report.json."""
+    from ies_bake import GltfBuilder
+    from ies_bake.photometry import isotropic_profile
+
+    b = GltfBuilder()
+    b.add_node(translation=(0, 2, 0), light=b.add_ies_profile(isotropic_profile(100.0)))
+    quad = np.array([[0, 0, 0], [1, 0, 0], [1, 0, 1]], np.float32)
+    b.add_node(b.add_mesh(quad, np.tile([0, 1, 0], (3, 1)).astype(np.float32),
+                          uv1=np.array([[0, 0], [1, 0], [1, 1]], np.float32)), scale=(0, 0, 0))
+    scene = tmp_path / "s.gltf"
+    b.write(scene)
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "ies_bake.cli", "bake", str(scene), "-o", str(out), "--resolution", "16"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "singular transform" in r.stderr and "no viewer is written" in r.stderr and "Traceback" not in r.stderr
+    assert (out / "report.json").is_file() and not (out / "index.html").exists()

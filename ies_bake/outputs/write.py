@@ -286,7 +286,11 @@ def write_outputs(result: BakeResult, out_dir, *, scene_name: str | None = None,
             written["gltf"] = str(out / gltf_name)
             written["copied"] = [str(out / f) for f in files if f != gltf_name]
             _done(folder, progress)
-        if gltf_name and settings.viewer:
+        if gltf_name and settings.viewer and not result.instances:
+            # nothing to show (every mesh node skipped, see the warnings; grids may still hold
+            # results): the viewer needs a lightmap
+            report["warnings"] = [*report.get("warnings", []), "no lightmap was baked, so no viewer is written"]
+        elif gltf_name and settings.viewer:
             from .viewer import write_viewer
 
             t = time.perf_counter()

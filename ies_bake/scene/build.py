@@ -12,7 +12,7 @@ from .gltf_format import UNDERSTOOD_EXTENSIONS
 from .gltf_read import GltfAsset, as_object, get_index, get_int, get_number, read_asset
 from .lights import check_multiplier, ies_profile, light_color, light_group, light_list, light_rotation, punctual_profile
 from .materials import read_materials
-from .meshes import Primitive, check_triangle_budget, decode_mesh, mesh_instance, mesh_with_uvs
+from .meshes import SINGULAR_RTOL, Primitive, check_triangle_budget, decode_mesh, mesh_instance, mesh_with_uvs
 from .model import Instance, Light, Scene, UniqueNames, recentre, safe_name
 from .nodes import scene_nodes
 
@@ -117,8 +117,8 @@ def build_scene(asset: GltfAsset, *, uv_set: int = 1, generate_uvs: bool = False
                 profiles.append(ies_profile(asset, li, warnings))
             check_multiplier(path, lptr, multiplier, profiles[profile_keys[key]])
             entry_name = ies_lights[li].get("name") if isinstance(ies_lights[li], dict) else None
-            lights.append(_make_light(world, node_index, li, raw_name or entry_name, fallback, profiles,
-                                      profile_keys[key], multiplier, color, light_names, warnings))
+            lights += _make_light(world, node_index, li, raw_name or entry_name, fallback, profiles,
+                                  profile_keys[key], multiplier, color, light_names, warnings)
         if "KHR_lights_punctual" in exts:
             lptr, ext, li = _node_light(path, exts, "KHR_lights_punctual", nptr, khr_lights)
             key = ("khr", li)
@@ -131,8 +131,8 @@ def build_scene(asset: GltfAsset, *, uv_set: int = 1, generate_uvs: bool = False
             if key in profile_keys:
                 color, multiplier = khr_extra[li]
                 entry_name = khr_lights[li].get("name") if isinstance(khr_lights[li], dict) else None
-                lights.append(_make_light(world, node_index, -1, raw_name or entry_name, fallback, profiles,
-                                          profile_keys[key], multiplier, color, light_names, warnings))
+                lights += _make_light(world, node_index, -1, raw_name or entry_name, fallback, profiles,
+                                      profile_keys[key], multiplier, color, light_names, warnings)
         if len(lights) > n_lights:
             group = light_group(path, node, nptr)
             for light in lights[n_lights:]:
@@ -144,11 +144,20 @@ def build_scene(asset: GltfAsset, *, uv_set: int = 1, generate_uvs: bool = False
 
 
 def _make_light(world, node_index, index, raw_name, fallback, profiles, key, multiplier, color, names,
-                warnings) -> Light:
-    rot, mirrored = light_rotation(world[:3, :3])
+                warnings) -> list[Light]:
+    """[the node's Light], or [] with a warning when its world transform is singular: a zero
+    scale leaves no aim (the polar decomposition of a zero matrix is any rotation) and, on a
+    parent, collapses the position, so such a light is not baked, as such a mesh node is not."""
+    a = world[:3, :3]
+    det = float(np.linalg.det(a))
+    if not np.isfinite(world).all() or abs(det) <= SINGULAR_RTOL * float(np.prod(np.linalg.norm(a, axis=0))):
+        warnings.append(f"/nodes/{node_index}: light node has a singular transform (zero scale): its aim is "
+                        "undefined; not baked")
+        return []
+    rot, mirrored = light_rotation(a)
     if mirrored:
         warnings.append(f"/nodes/{node_index}: light node has a mirroring transform; its frame keeps the node's "
                         "-Z (aim) and +Y axes and flips X, so the distribution is not mirrored")
-    return Light(name=names(safe_name(raw_name, fallback)), node=node_index, index=index,
-                 position=world[:3, 3].astype(np.float64).copy(), world_from_light=rot, profile=profiles[key],
-                 profile_key=key, multiplier=float(multiplier), color=np.asarray(color, np.float64).copy())
+    return [Light(name=names(safe_name(raw_name, fallback)), node=node_index, index=index,
+                  position=world[:3, 3].astype(np.float64).copy(), world_from_light=rot, profile=profiles[key],
+                  profile_key=key, multiplier=float(multiplier), color=np.asarray(color, np.float64).copy())]

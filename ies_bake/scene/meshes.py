@@ -16,7 +16,7 @@ _MODE_NAMES = {0: "POINTS", 1: "LINES", 2: "LINE_LOOP", 3: "LINE_STRIP", 4: "TRI
                5: "TRIANGLE_STRIP", 6: "TRIANGLE_FAN"}
 _INDEX_TYPES = (5121, 5123, 5125)
 # A world 3x3 whose |det| is below this fraction of the product of its column norms is singular.
-_SINGULAR_RTOL = 1e-12
+SINGULAR_RTOL = 1e-12
 _UV_RANGE_TOL = 1e-6
 
 # --------------------------------------------------------------------------------------------
@@ -273,7 +273,7 @@ def mesh_instance(asset: GltfAsset, node_index: int, world: np.ndarray, m: int, 
     asset.world_triangles = total
     a = world[:3, :3]
     det = float(np.linalg.det(a))
-    if abs(det) <= _SINGULAR_RTOL * float(np.prod(np.linalg.norm(a, axis=0))) or not np.isfinite(det):
+    if abs(det) <= SINGULAR_RTOL * float(np.prod(np.linalg.norm(a, axis=0))) or not np.isfinite(det):
         warnings.append(f"/nodes/{node_index}: singular transform (zero scale); mesh {m} not baked for this node")
         return None
     n_targets = max((len(p.targets) for p in prims), default=0)
