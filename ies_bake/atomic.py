@@ -45,8 +45,11 @@ def replacing(path):
     ``path`` is left as it was. The folder is created if needed."""
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
-    folder.mkdir(parents=True, exist_ok=True)
-    tmp = _create(folder, path.name)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        tmp = _create(folder, path.name)
+    except OSError as e:    # an unwritable folder: name the file asked for, not the temporary one
+        raise OSError(e.errno, e.strerror or str(e), str(path)) from None
     try:
         yield tmp
         fsync_path(tmp)

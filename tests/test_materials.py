@@ -382,6 +382,10 @@ BAD_CASES = {
     "negative strength": (lambda d: d["materials"][0].update(
         extensions={"KHR_materials_emissive_strength": {"emissiveStrength": -3}}),
         "/materials/0/extensions/KHR_materials_emissive_strength/emissiveStrength", "minimum"),
+    # finite but overflowing the bounce maps (it was an error without the file, at the node)
+    "huge strength": (lambda d: d["materials"][0].update(
+        emissiveFactor=[1, 1, 1], extensions={"KHR_materials_emissive_strength": {"emissiveStrength": 1e308}}),
+        "/materials/0/extensions/KHR_materials_emissive_strength/emissiveStrength", "not plausible"),
     "missing texcoord set": (lambda d: d["materials"][0]["pbrMetallicRoughness"]["baseColorTexture"].update(texCoord=3),
                              "/meshes/0/primitives/0/attributes", "TEXCOORD_3"),
     "image escapes folder": (_image_uri("../elsewhere/albedo.png"), "/images/0/uri", "outside the asset folder"),

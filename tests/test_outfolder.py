@@ -286,3 +286,40 @@ def test_exr_bytes_do_not_depend_on_openexr_threads(tmp_path):
     finally:
         OpenEXR.set_global_thread_count(old)
     assert data[0] == data[1]
+
+
+@pytest.mark.parametrize("no_exchange", [False, True])
+def test_a_failed_swap_keeps_the_previous_set_leaves_no_staging_and_names_out(tmp_path, monkeypatch, no_exchange):
+    """The final rename fails (an immutable folder, as `chattr +i` makes it): OUT keeps the
+    previous set, the staged one is removed (it was left beside OUT), and the error names OUT
+    (it named the staging folder)."""
+    from ies_bake.outputs import folder
+
+    out = tmp_path / "out"
+    write_outputs(bake(_quad_scene(names=tuple("abc")), FAST), out)
+    before = _complete_set(out)
+    real = os.rename
+
+    def refuse(src, dst, *a, **k):      # the staged set cannot move in; moving OUT aside and back can
+        if Path(src).name.startswith("out.tmp-"):
+            raise PermissionError(1, "Operation not permitted", str(src), None, str(dst))
+        return real(src, dst, *a, **k)
+
+    monkeypatch.setattr(folder.os, "rename", refuse)
+    monkeypatch.setattr(folder, "exchange", (lambda a, b: (_ for _ in ()).throw(PermissionError(1, "Operation not permitted", str(a))))
+                        if not no_exchange else (lambda a, b: False))
+    with pytest.raises(OSError) as info:
+        write_outputs(bake(_quad_scene(names=tuple("abc"), multiplier=2.0), FAST), out)
+    assert info.value.filename == str(out) and "tmp-" not in str(info.value)
+    assert _complete_set(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_an_unwritable_folder_names_the_file_not_its_temporary(tmp_path, monkeypatch):
+    def refuse(folder, name):
+        raise PermissionError(1, "Operation not permitted", str(folder / f".{name}.1234.tmp"))
+
+    monkeypatch.setattr(atomic, "_create", refuse)
+    with pytest.raises(OSError) as info:
+        atomic.write_bytes(tmp_path / "x.ldt", b"data")
+    assert info.value.filename == str(tmp_path / "x.ldt")

@@ -209,7 +209,15 @@ class OutputFolder:
     def __exit__(self, exc_type, exc, tb) -> None:
         try:
             if exc_type is None:
-                self._commit()
+                try:
+                    self._commit()
+                except OSError as e:
+                    # the swap failed with OUT as it was (an immutable folder, a full disk): the
+                    # staged set goes, and the error names OUT, not the staging folder
+                    aside = any(self.out.parent.glob(f"{self.out.name}.old-*"))
+                    if os.path.lexists(self.path) and (os.path.lexists(self.out) or not aside):
+                        shutil.rmtree(self.path, ignore_errors=True)
+                    raise OSError(e.errno, e.strerror or str(e), str(self.out)) from None
             else:
                 shutil.rmtree(self.path, ignore_errors=True)
         finally:
@@ -238,7 +246,11 @@ class OutputFolder:
             os.rename(out, old)
             atomic.fsync_path(parent, directory=True)
             checkpoint("aside")
-            os.rename(staging, out)
+            try:
+                os.rename(staging, out)
+            except OSError:
+                os.rename(old, out)          # the previous set back in place
+                raise
             atomic.fsync_path(parent, directory=True)
             checkpoint("swapped")
         if old is not None:

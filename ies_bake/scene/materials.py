@@ -102,6 +102,11 @@ class Material:
 # Parsing
 
 
+#: Largest emitted luminance accepted, cd/m^2 (nits): far above any surface, and small enough that
+#: the bounces' radiosity (pi L) and its sums stay finite in float32.
+MAX_EMISSION_NITS = 1e12
+
+
 def _factors(path, obj: dict, key: str, ptr: str, n: int, default, what: str, clamp: bool,
              warnings: list[str]) -> np.ndarray:
     """``n`` factors at ``obj[key]``: finite (get_numbers), >= 0, and above 1 clamped (``clamp``)
@@ -149,6 +154,11 @@ def _parse(asset: GltfAsset, i: int, warnings: list[str]) -> tuple[Material, dic
         eptr = ptr + "/extensions/KHR_materials_emissive_strength"
         ext = as_object(path, exts["KHR_materials_emissive_strength"], eptr)
         strength = get_number(path, ext, "emissiveStrength", eptr, 1.0, minimum=0.0)
+        peak = float(np.max(emissive)) * strength
+        if not peak <= MAX_EMISSION_NITS:       # 1e308 once overflowed the bounce maps to infinity
+            raise GltfError(path, eptr + "/emissiveStrength",
+                            f"emissiveFactor x emissiveStrength = {peak:g} nits is not plausible "
+                            f"(the sun's disc is ~1.6e9; limit {MAX_EMISSION_NITS:g})")
     textures = {}
     for slot, obj, optr, srgb in (("base_color_texture", pbr, pbr_ptr + "/baseColorTexture", True),
                                   ("metallic_roughness_texture", pbr, pbr_ptr + "/metallicRoughnessTexture", False),
