@@ -117,6 +117,10 @@ JSON_CASES = [
     ("view_offset_out_of_buffer", _set(["bufferViews", 1, "byteOffset"], 10 ** 5), "/bufferViews/1", "exceeds"),
     ("view_buffer_index", _set(["bufferViews", 0, "buffer"], 3), "/bufferViews/0/buffer", "out of range"),
     ("accessor_count_too_big", _set(["accessors", 0, "count"], 5), "/accessors/0", "needs 60 bytes"),
+    # glTF 2.0 3.6.2.4 alignment MUSTs (a misaligned FLOAT accessor was read as geometry)
+    ("accessor_misaligned", _set(["accessors", 0, "byteOffset"], 1), "/accessors/0", "not a multiple of its 4-byte"),
+    ("stride_not_multiple_of_4", _set(["bufferViews", 0, "byteStride"], 14), "/bufferViews/0/byteStride",
+     "not a multiple of 4"),
     ("accessor_offset_too_big", _set(["accessors", 1, "byteOffset"], 8), "/accessors/1", "bufferView 1 holds 48"),
     ("accessor_view_index", _set(["accessors", 1, "bufferView"], 99), "/accessors/1/bufferView", "does not exist"),
     ("accessor_component_type_missing", _delete(["accessors", 0, "componentType"]),

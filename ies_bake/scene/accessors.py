@@ -97,6 +97,13 @@ def _read_elements(asset, view: int, view_ptr: str, acc_ptr: str, byte_offset: i
                    info: AccessorInfo, allow_stride: bool, what: str) -> np.ndarray:
     buf, vo, vlen, stride = buffer_view_range(asset, view, view_ptr)
     cols, rows, col_bytes, elem = _element_layout(info)
+    item = COMPONENT_DTYPES[info.component_type].itemsize
+    # glTF 2.0 3.6.2.4 (data alignment): MUSTs, so a misaligned file is not read as if aligned
+    if byte_offset % item or (vo + byte_offset) % item:
+        raise GltfError(asset.path, acc_ptr, f"{what}: byteOffset {byte_offset} (at byte {vo + byte_offset} of its "
+                                             f"buffer) is not a multiple of its {item}-byte components")
+    if allow_stride and stride is not None and stride % 4:      # the schema's multipleOf 4
+        raise GltfError(asset.path, f"/bufferViews/{view}/byteStride", f"byteStride {stride} is not a multiple of 4")
     if not allow_stride or stride is None:
         stride = elem
     elif stride < elem:
