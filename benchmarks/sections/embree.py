@@ -271,8 +271,14 @@ def bench_shadow(mode: Mode, threads: int) -> tuple[dict, dict, dict]:
 def _rebakes(scene, settings, repeats: int, warm: dict) -> dict:
     """Re-bakes of the same geometry with the geometry pass kept (ies_bake.reuse), as a designer
     re-baking after editing lights, in one process: one priming bake, then ``repeats`` timed."""
+    import os
+
     from ies_bake import bake, reuse
 
+    # in memory only: the disk cache would make the priming bake warm from an earlier run, and
+    # this harness does not write into the user's cache
+    disk = os.environ.get(reuse.DISK_ENV)
+    os.environ[reuse.DISK_ENV] = "0"
     was = reuse.set_enabled(True)
     try:
         reuse.clear()
@@ -280,6 +286,10 @@ def _rebakes(scene, settings, repeats: int, warm: dict) -> dict:
         reports = [bake(scene, settings, progress=False).report for _ in range(max(1, repeats))]
     finally:
         reuse.set_enabled(was)
+        if disk is None:
+            os.environ.pop(reuse.DISK_ENV, None)
+        else:
+            os.environ[reuse.DISK_ENV] = disk
     for r in reports:
         if r["rays"] != warm["rays"] or r["inside_samples_reused"] != warm["samples"] or r["inside_rays"] != 0:
             raise RuntimeError("a re-bake did not reuse the whole geometry pass, or traced other shadow rays")
