@@ -13,16 +13,19 @@ from typing import Any, Hashable
 import numpy as np
 
 
-def _arrays(value) -> list[np.ndarray]:
-    """The numpy arrays ``value`` holds: itself, the items of a tuple or list, or the fields of
-    a dataclass-like object (its ``__dict__``), one level deep."""
+def _arrays(value, depth: int = 3) -> list[np.ndarray]:
+    """The numpy arrays ``value`` holds: itself, or those of the items of a tuple or list and of
+    the fields of a dataclass-like object (its ``__dict__``), ``depth`` levels down (a list of
+    ChartedPrimitive objects is two)."""
     if isinstance(value, np.ndarray):
         return [value]
+    if depth <= 0:
+        return []
     if isinstance(value, (tuple, list)):
-        items = value
+        items = list(value)
     else:
         items = list(getattr(value, "__dict__", {}).values())
-    return [v for v in items if isinstance(v, np.ndarray)]
+    return [a for v in items for a in _arrays(v, depth - 1)]
 
 
 class BoundedMemo:

@@ -129,7 +129,19 @@ def load(key: tuple) -> np.ndarray | None:
         return hit
     encoded = _bundle(key[1]).get(json.dumps(key))
     value = _decode(encoded) if encoded is not None else None
-    return MEMO.put(key, value) if value is not None else None
+    if value is None or not _fits(key, value):   # only a crafted or buggy file could get here
+        return None
+    return MEMO.put(key, value)
+
+
+def _fits(key: tuple, value: np.ndarray) -> bool:
+    """Whether ``value`` has the dtype and shape ``key``'s result has: a 1-D bool mask for a
+    band, (height, width) float64 areas for a map."""
+    if key[0] == "inside":
+        return value.dtype == np.bool_ and value.ndim == 1
+    if key[0] == "areas":
+        return value.dtype == np.float64 and value.shape == (int(key[4]), int(key[3]))
+    return False
 
 
 def keep(key: tuple, value: np.ndarray) -> None:
@@ -192,17 +204,40 @@ def _code_version() -> bytes:
             except OSError:
                 h.update(f"{f}|?\n".encode())
         try:
-            # its compiled modules' paths, sizes and times: embreex.__version__ imports ~26 ms of
-            # submodules through the package's lazy __getattr__
-            import embreex
-            for f in sorted(Path(embreex.__file__).resolve().parent.glob("*.so")):
+            # its compiled modules' paths, sizes and times, found without importing it
+            # (embreex.__version__ imports ~26 ms of submodules through its lazy __getattr__)
+            import importlib.util
+
+            spec = importlib.util.find_spec("embreex")
+            folder = Path(spec.origin).resolve().parent if spec is not None and spec.origin else None
+            for f in sorted(folder.glob("*.so")) if folder is not None else []:
                 st = f.stat()
                 h.update(f"{f}|{st.st_size}|{st.st_mtime_ns}\n".encode())
-        except (ImportError, OSError):
+        except (ImportError, OSError, ValueError):
             h.update(b"no embreex")
+        # the CPU: Embree picks its instruction set at run time, so a cache folder shared by
+        # machines must not mix their answers
+        h.update(_cpu_label().encode())
         h.update(np.__version__.encode())
         _CODE = h.digest()
     return _CODE
+
+
+def _cpu_label() -> str:
+    import platform
+
+    label = f"{platform.machine()}|{platform.processor()}"
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
+            info = f.read(1 << 16)
+        for line in info.splitlines():
+            if line.startswith(("model name", "flags", "Features")):
+                label += "|" + line.split(":", 1)[-1].strip()
+            if line.startswith("flags") or line.startswith("Features"):
+                break          # the first processor's: every core of a machine has the same
+    except OSError:
+        pass
+    return label
 
 
 def _folder() -> Path | None:
@@ -264,7 +299,7 @@ def _unpack(payload: bytes) -> dict | None:
                 return None
             out[k] = payload[base + at:base + at + size]
         return out
-    except (ValueError, TypeError, json.JSONDecodeError):
+    except (ValueError, TypeError, OverflowError, RecursionError, MemoryError):
         return None
 
 
@@ -300,8 +335,8 @@ def _decode(payload: bytes) -> np.ndarray | None:
             return np.unpackbits(np.frombuffer(body, np.uint8), count=count).astype(bool).reshape(shape)
         if head["dtype"] == "<f8" and len(body) == 8 * count:
             return np.frombuffer(body, "<f8").astype(np.float64).reshape(shape)
-    except (ValueError, KeyError, TypeError, zlib.error, json.JSONDecodeError):
-        return None
+    except (ValueError, KeyError, TypeError, OverflowError, RecursionError, MemoryError, zlib.error):
+        return None         # JSON's Infinity, deep nesting, a huge shape: not an entry this wrote
     return None
 
 
@@ -320,3 +355,9 @@ def _prune(folder: Path) -> None:
             break
         discard(p)
         total -= size
+
+
+# The code digest is taken when this module is imported, i.e. when the code that will compute the
+# results is loaded: taken at the first lookup, a process that imported ies_bake before its
+# sources changed would file its results under the new code's name.
+_code_version()

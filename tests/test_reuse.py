@@ -343,3 +343,60 @@ def test_cli_rebake_reads_the_geometry_pass_from_disk(tmp_path):
             b = read_exr(tmp_path / other / inst["exr"])
             assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.alpha, b.alpha), (inst["name"], other)
     assert [i["lux_avg"] for i in second["instances"]] == [i["lux_avg"] for i in first["instances"]]
+
+
+def test_the_code_digest_is_that_of_the_code_loaded(tmp_path):
+    """Taken at import: a process that loaded ies_bake before a source file changed keeps filing
+    its results under its own code's digest, and a process started after the change gets another
+    digest (it once took the digest at the first lookup, so old code's results went under the
+    new code's name)."""
+    import os
+    import subprocess
+    from pathlib import Path
+
+    digest = [sys.executable, "-c", "import ies_bake.reuse as r; print(r._code_version().hex())"]
+    loaded = reuse._code_version()
+    src = Path(reuse.__file__)
+    st = src.stat()
+    try:
+        os.utime(src, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))     # as an edit or a reinstall does
+        assert reuse._code_version() == loaded
+        after = subprocess.run(digest, capture_output=True, text=True, timeout=120).stdout.strip()
+        assert after and after != loaded.hex()
+    finally:
+        os.utime(src, ns=(st.st_atime_ns, st.st_mtime_ns))
+    again = subprocess.run(digest, capture_output=True, text=True, timeout=120).stdout.strip()
+    assert again == loaded.hex()
+
+
+def test_a_well_formed_file_with_wrong_entries_is_a_miss(disk):
+    """Entries that pass the file's checksum but are not what the key's result is (JSON's
+    Infinity as a shape, a float mask, areas of another size) are misses, never a crash."""
+    import json as _json
+
+    sc, st = _scene(), _settings()
+    bake(sc, st, progress=False)
+    f = next(disk.glob("*.bin"))
+    entries = reuse._unpack(reuse.read_checked(f, reuse.MAGIC))
+    keys = [_json.loads(k) for k in entries]
+    inside = next(k for k in keys if k[0] == "inside")
+    areas = next(k for k in keys if k[0] == "areas")
+    head = b'{"dtype": "bool", "shape": [Infinity]}'
+    bad = {_json.dumps(inside): len(head).to_bytes(4, "little") + head + b"x",
+           _json.dumps(areas): reuse._encode(np.zeros((3, 3)))}
+    reuse.write_checked(f, reuse.MAGIC, reuse._pack(bad))
+    reuse.clear()
+    assert reuse.load(tuple(inside)) is None and reuse.load(tuple(areas)) is None
+    r = bake(sc, st, progress=False)
+    _same(r, _cold(sc, st))
+
+
+def test_memo_makes_nested_arrays_read_only():
+    """The UV memo's value is a list of ChartedPrimitive objects: their arrays too."""
+    from ies_bake.scene.uvgen import ChartedPrimitive
+
+    m = BoundedMemo(4)
+    part = ChartedPrimitive(np.arange(3, dtype=np.uint32), np.zeros((1, 3), np.uint32), np.zeros((3, 2), np.float32))
+    m.put("uv", [part])
+    assert not any(a.flags.writeable for a in (part.vmapping, part.triangles, part.uvs))
+    assert m.nbytes == part.vmapping.nbytes + part.triangles.nbytes + part.uvs.nbytes
