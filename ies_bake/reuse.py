@@ -63,7 +63,10 @@ MAGIC = b"IESBAKE-GEOMETRY-1\n"
 _ENABLED = True
 _CODE: bytes | None = None
 _LOCK = threading.Lock()
-_BUNDLES: dict[str, dict] = {}      # geometry hex -> {key json: encoded entry}, as on disk
+#: geometry hex -> {key json: encoded entry}, as on disk, for the last few geometries (a file is
+#: read again after it is evicted): a long-lived process baking many scenes holds only these
+_BUNDLES_MAX = 8
+_BUNDLES: dict[str, dict] = {}
 _PENDING: dict[str, dict] = {}      # geometry hex -> entries kept since, written by flush()
 
 
@@ -175,7 +178,7 @@ def flush(geometry: bytes | None) -> None:
     except OSError:          # a read-only or full cache folder: the next bake computes it again
         return
     with _LOCK:
-        _BUNDLES[g] = merged
+        _remember(g, merged)
 
 
 # -- the disk side ------------------------------------------------------------------------------
@@ -275,7 +278,17 @@ def _bundle(geometry_hex: str) -> dict:
         except OSError:
             pass
     with _LOCK:
-        return _BUNDLES.setdefault(geometry_hex, entries)
+        if geometry_hex not in _BUNDLES:
+            _remember(geometry_hex, entries)
+        return _BUNDLES[geometry_hex]
+
+
+def _remember(geometry_hex: str, entries: dict) -> None:
+    """Keep ``entries`` as the geometry's file (under _LOCK), the oldest geometry out first."""
+    _BUNDLES.pop(geometry_hex, None)
+    while len(_BUNDLES) >= _BUNDLES_MAX:
+        _BUNDLES.pop(next(iter(_BUNDLES)))
+    _BUNDLES[geometry_hex] = entries
 
 
 def _pack(entries: dict) -> bytes:

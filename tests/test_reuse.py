@@ -400,3 +400,17 @@ def test_memo_makes_nested_arrays_read_only():
     m.put("uv", [part])
     assert not any(a.flags.writeable for a in (part.vmapping, part.triangles, part.uvs))
     assert m.nbytes == part.vmapping.nbytes + part.triangles.nbytes + part.uvs.nbytes
+
+
+def test_a_long_lived_process_holds_only_a_few_geometries_files(disk, monkeypatch):
+    """The files read or written are kept for the last few geometries only; an evicted one is
+    read again when its geometry comes back."""
+    monkeypatch.setattr(reuse, "_BUNDLES_MAX", 3)
+    for x in (0.0, 0.25, 0.5, 0.75, 1.0, 1.25):
+        bake(_scene(box_x=x), _settings(inside_rays=2, resolution=32), progress=False)
+        assert len(reuse._BUNDLES) <= 3
+    assert len(list(disk.glob("*.bin"))) == 6
+    reuse.MEMO.clear()                               # the first geometry's results: only on disk now
+    assert reuse.geometry_key(_scene(box_x=0.0)).hex() not in reuse._BUNDLES
+    r = bake(_scene(box_x=0.0), _settings(inside_rays=2, resolution=32), progress=False)
+    assert r.report["inside_samples_reused"] == r.report["samples"]
