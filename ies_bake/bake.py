@@ -119,6 +119,7 @@ class TileRun:
     culler: object | None = None      # ies_bake.culling.ExactCuller from visibility_and_culler, or None
     helper: object | None = None      # the bake's helper ThreadPoolExecutor: texel areas overlap the tiles
     geometry: bytes | None = None     # reuse.geometry_key of the scene: results kept for re-bakes (None: off)
+    device_label: str = ""            # reuse.device_label of the backend, once per bake (~0.1 ms a call)
 
     def __post_init__(self):
         # Ray arrays reused by every tile (and, with a pooled OpenCL runner, by later bakes):
@@ -229,7 +230,7 @@ def bake_band(run: TileRun, tex, lm: Lightmap, rows: tuple[int, int] | None = No
     key = kept = record = None
     if rows is not None and run.geometry is not None and s.inside_rays > 0 and run.vis is not None:
         key = reuse.inside_key(run.geometry, lm.index, lm.W, lm.H, s.samples, rows, s.inside_rays,
-                               reuse.device_label(run.backend))
+                               run.device_label)
         kept = reuse.load(key)
         if kept is not None and kept.shape[0] != tex.pixel.shape[0]:
             kept = None     # cannot happen for equal keys; a mismatch is recomputed, never used
@@ -518,6 +519,8 @@ def bake(scene, settings: BakeSettings | None = None, *, progress=None,
                    {"lights": light_info, "uv_set": int(scene.uv_set)}, culler=vis_state["culler"],
                    helper=helper if tasks is None else None,
                    geometry=reuse.geometry_key(scene) if tasks is None and reuse.enabled() else None)
+        if run.geometry is not None:
+            run.device_label = reuse.device_label(backend)
         if groups is not None:
             run.groups, run.members = groups, groups.members(pack)
         cluster = remote = None

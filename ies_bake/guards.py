@@ -99,6 +99,33 @@ def read_regular(path, max_bytes: int | None = None) -> bytes:
             os.close(fd)
 
 
+def read_json_file(path, what: str):
+    """The JSON document of the small file ``path`` (``what``: "grids file", "lights file"),
+    read as a regular file (a FIFO would block) of at most JSON_FILE_BYTES. BakeError naming
+    the file, and the line of a syntax error, when it cannot be read, is too large, is not
+    UTF-8 or not JSON, or nests too deeply for the parser."""
+    import json
+
+    from .errors import BakeError
+
+    try:
+        data = read_regular(path, JSON_FILE_BYTES + 1)
+    except OSError as e:
+        raise BakeError(path, None, f"cannot read the {what}: {e.strerror or e}") from None
+    if len(data) > JSON_FILE_BYTES:
+        raise BakeError(path, None, f"larger than {JSON_FILE_BYTES >> 20} MiB: not a {what}")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise BakeError(path, None, f"not UTF-8 text ({e.reason} at byte {e.start})") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise BakeError(path, f"line {e.lineno}", f"not valid JSON: {e.msg}") from None
+    except RecursionError:
+        raise BakeError(path, None, "not JSON ies_bake can read: nested too deeply") from None
+
+
 def file_size(path) -> int | None:
     """Size in bytes of a regular file, None for anything else (or a path that cannot be read)."""
     try:

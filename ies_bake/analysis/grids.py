@@ -213,20 +213,9 @@ def work_plane(scene, height: float, border: float, spacing: float) -> GridSpec:
 def read_grids(path, default_spacing: float) -> list[GridSpec]:
     """The grids of a grids.json file (module docstring); BakeError naming the file and the JSON
     pointer of anything wrong."""
-    from ..guards import JSON_FILE_BYTES, read_regular
+    from ..guards import read_json_file
 
-    try:     # a regular file only (a FIFO would block), and bounded
-        data = read_regular(path, JSON_FILE_BYTES + 1)
-    except OSError as e:
-        raise BakeError(path, None, f"cannot read: {e.strerror or e}") from None
-    if len(data) > JSON_FILE_BYTES:
-        raise BakeError(path, None, f"larger than {JSON_FILE_BYTES >> 20} MiB: not a grids file")
-    try:
-        doc = json.loads(data.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise BakeError(path, getattr(e, "lineno", None) and f"line {e.lineno}", f"not JSON: {e}") from None
-    except RecursionError:
-        raise BakeError(path, None, "not JSON ies_bake can read: nested too deeply") from None
+    doc = read_json_file(path, "grids file")
     if not isinstance(doc, dict) or not isinstance(doc.get("grids"), list):
         raise BakeError(path, "/grids", 'expected {"grids": [...]}')
     specs, names = [], set()

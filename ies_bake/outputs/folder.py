@@ -214,7 +214,7 @@ class OutputFolder:
                 except OSError as e:
                     # the swap failed with OUT as it was (an immutable folder, a full disk): the
                     # staged set goes, and the error names OUT, not the staging folder
-                    aside = any(self.out.parent.glob(f"{self.out.name}.old-*"))
+                    aside = any(p.name.startswith(self.out.name + ".old-") for p in _siblings(self.out))
                     if os.path.lexists(self.path) and (os.path.lexists(self.out) or not aside):
                         shutil.rmtree(self.path, ignore_errors=True)
                     raise OSError(e.errno, e.strerror or str(e), str(self.out)) from None

@@ -480,8 +480,8 @@ def format_ldt(profile: IESProfile) -> str:
         lamp_flux = ldt.lamp_flux
         sets = ldt.lamp_sets
     else:
-        relative = not p.absolute_photometry and p.n_lamps > 0 and p.lumens_per_lamp > 0
-        lamp_flux = float(p.n_lamps * p.lumens_per_lamp) if relative else (flux if flux > 0 else 1000.0)
+        stated = _stated_lamp_flux(p)
+        lamp_flux = stated if stated is not None else (flux if flux > 0 else 1000.0)
         sets = [LampSet(max(1, int(p.n_lamps)), _kw(p, "LAMP"), lamp_flux, "", "", float(p.input_watts))]
     isym, c_full, rows = _full_circle(p)
     factor = p.scale * 1000.0 / lamp_flux
@@ -549,16 +549,23 @@ def ldt_losses(profile: IESProfile) -> list[str]:
         out.append(f"TILT={p.tilt} is not written: EULUMDAT has no tilt table (the intensities are "
                    "those at the lamp's test orientation)")
     flux = float(p.total_flux())
-    if p.absolute_photometry or not (p.n_lamps > 0 and p.lumens_per_lamp > 0):
+    stated = _stated_lamp_flux(p)
+    if stated is None:
         out.append(f"absolute photometry (lumens per lamp -1) is written as one lamp set of the table's "
                    f"flux, {flux:.6g} lm, with LORL 100 %: the intensities are kept, the file reads back as "
                    "relative photometry")
-    else:
-        lorl = flux / float(p.n_lamps * p.lumens_per_lamp) * 100.0
-        if lorl > 100.0 + 1e-9:
-            out.append(f"LORL {lorl:.4g} %: the table holds more flux ({flux:.6g} lm) than its lamps' stated "
-                       f"{p.n_lamps * p.lumens_per_lamp:g} lm; written as found")
+    elif flux / stated * 100.0 > 100.0 + 1e-9:          # format_ldt's LORL
+        out.append(f"LORL {flux / stated * 100.0:.4g} %: the table holds more flux ({flux:.6g} lm) than its "
+                   f"lamps' stated {stated:g} lm; written as found")
     return out
+
+
+def _stated_lamp_flux(p: IESProfile) -> float | None:
+    """Lamps x lumens per lamp of an IES profile with relative photometry, lm; None for absolute
+    photometry (or no lamps), which EULUMDAT gets as one lamp set of the table's own flux."""
+    if p.absolute_photometry or not (p.n_lamps > 0 and p.lumens_per_lamp > 0):
+        return None
+    return float(p.n_lamps * p.lumens_per_lamp)
 
 
 def write_ldt(profile: IESProfile, path) -> None:

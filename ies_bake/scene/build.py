@@ -12,7 +12,7 @@ from .gltf_format import UNDERSTOOD_EXTENSIONS
 from .gltf_read import GltfAsset, as_object, get_index, get_int, get_number, read_asset
 from .lights import check_multiplier, ies_profile, light_color, light_group, light_list, light_rotation, punctual_profile
 from .materials import read_materials
-from .meshes import SINGULAR_RTOL, Primitive, check_triangle_budget, decode_mesh, mesh_instance, mesh_with_uvs
+from .meshes import Primitive, check_triangle_budget, decode_mesh, mesh_instance, mesh_with_uvs, singular
 from .model import Instance, Light, Scene, UniqueNames, recentre, safe_name
 from .nodes import scene_nodes
 
@@ -149,8 +149,7 @@ def _make_light(world, node_index, index, raw_name, fallback, profiles, key, mul
     scale leaves no aim (the polar decomposition of a zero matrix is any rotation) and, on a
     parent, collapses the position, so such a light is not baked, as such a mesh node is not."""
     a = world[:3, :3]
-    det = float(np.linalg.det(a))
-    if not np.isfinite(world).all() or abs(det) <= SINGULAR_RTOL * float(np.prod(np.linalg.norm(a, axis=0))):
+    if singular(a) or not np.isfinite(world).all():
         warnings.append(f"/nodes/{node_index}: light node has a singular transform (zero scale): its aim is "
                         "undefined; not baked")
         return []

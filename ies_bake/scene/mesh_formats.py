@@ -100,25 +100,10 @@ def _numbers(path, value, ptr, n, **limits) -> np.ndarray:
 def read_lights(path, *, allow_external: bool = False) -> tuple[list[Light], list, list[str]]:
     """(lights, profiles, warnings) of a lights.json file (schema in the module docstring).
     Lights sharing a profile file share one parsed profile (``Light.profile_key``)."""
-    from ..guards import JSON_FILE_BYTES, read_regular
+    from ..guards import read_json_file
 
     path = Path(path)
-    try:     # a regular file only (a FIFO would block), and bounded
-        data = read_regular(path, JSON_FILE_BYTES + 1)
-    except OSError as e:
-        raise BakeError(path, None, f"cannot read the lights file: {e.strerror or e}") from None
-    if len(data) > JSON_FILE_BYTES:
-        raise BakeError(path, None, f"larger than {JSON_FILE_BYTES >> 20} MiB: not a lights file")
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise BakeError(path, None, f"not UTF-8 text ({e.reason} at byte {e.start})") from None
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise BakeError(path, f"line {e.lineno}", f"not valid JSON: {e.msg}") from None
-    except RecursionError:
-        raise BakeError(path, None, "not JSON ies_bake can read: nested too deeply") from None
+    doc = read_json_file(path, "lights file")
     if not isinstance(doc, dict) or not isinstance(doc.get("lights"), list):
         raise BakeError(path, "/lights", 'expected {"lights": [ ... ]} with an array of light objects')
     extra = sorted(set(doc) - {"lights"})

@@ -16,8 +16,16 @@ _MODE_NAMES = {0: "POINTS", 1: "LINES", 2: "LINE_LOOP", 3: "LINE_STRIP", 4: "TRI
                5: "TRIANGLE_STRIP", 6: "TRIANGLE_FAN"}
 _INDEX_TYPES = (5121, 5123, 5125)
 # A world 3x3 whose |det| is below this fraction of the product of its column norms is singular.
-SINGULAR_RTOL = 1e-12
+_SINGULAR_RTOL = 1e-12
 _UV_RANGE_TOL = 1e-6
+
+def singular(linear: np.ndarray) -> bool:
+    """Whether a node's world 3x3 is singular (a zero scale) or not finite: |det| at most
+    _SINGULAR_RTOL of the product of its column norms. Such a mesh node, or light node, is skipped."""
+    a = np.asarray(linear, np.float64)
+    det = float(np.linalg.det(a))
+    return not np.isfinite(det) or abs(det) <= _SINGULAR_RTOL * float(np.prod(np.linalg.norm(a, axis=0)))
+
 
 # --------------------------------------------------------------------------------------------
 # Meshes
@@ -272,10 +280,10 @@ def mesh_instance(asset: GltfAsset, node_index: int, world: np.ndarray, m: int, 
                         f"over the limit of {asset.limits.max_triangles}; raise it with --max-triangles")
     asset.world_triangles = total
     a = world[:3, :3]
-    det = float(np.linalg.det(a))
-    if abs(det) <= SINGULAR_RTOL * float(np.prod(np.linalg.norm(a, axis=0))) or not np.isfinite(det):
+    if singular(a):
         warnings.append(f"/nodes/{node_index}: singular transform (zero scale); mesh {m} not baked for this node")
         return None
+    det = float(np.linalg.det(a))             # its sign: a mirroring transform flips the winding
     n_targets = max((len(p.targets) for p in prims), default=0)
     weights = _weights(asset, node_index, m, n_targets) if n_targets else None
     normal_from_local = np.linalg.inv(a)  # row vectors: n_world = n_local @ inv(A) = (inv(A)^T n)^T
